@@ -1,0 +1,141 @@
+"""MyoDM scenes: one task's MjModel, its reference and its pre-grasp state.
+
+The scene is the project's template `assets/scene.xml`, rendered for one object into the asset cache beside
+MyoSuite's `myohand_tabletop.xml` (whose include and mesh paths are relative to it) and compiled with MuJoCo.
+The result is identical to the model MyoSuite 2.12.2's `TrackEnv` builds (SPEC §2): nq = nv = 35, nu = 45,
+na = 39, 39 tendons, 315 wraps.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from myodex_warp.errors import MyoDexError
+from myodex_warp.sim import assets
+from myodex_warp.tasks import registry
+from myodex_warp.tasks.reference import NROBOT, Reference, load_reference, pregrasp_qpos
+
+SCENE_TEMPLATE = assets.PROJECT_ROOT / "assets" / "scene.xml"
+NARM = 6
+"""The arm mount's joints and position actuators come first: qpos[:6], ctrl[:6]."""
+LIFT_THRESHOLD = 0.02
+"""The lift bonus needs object and target 2 cm above the object's resting COM height (MyoSuite's value)."""
+WRIST_BODY = "lunate"
+
+
+def hand_dir(cache: str | os.PathLike | None = None) -> Path:
+  return assets.myosuite_dir(cache) / "envs" / "myo" / "assets" / "hand"
+
+
+def reference_path(task: registry.TaskSpec, cache: str | os.PathLike | None = None) -> Path:
+  return assets.myosuite_dir(cache) / "envs" / "myo" / "myodm" / "data" / task.reference
+
+
+def object_dir(obj: str, cache: str | os.PathLike | None = None) -> Path:
+  return assets.myosuite_dir(cache) / "simhive" / "object_sim" / obj
+
+
+def scene_path(obj: str, cache: str | os.PathLike | None = None) -> Path:
+  """Renders the scene template for `obj` into the cache (atomically) and returns the file's path."""
+  if not object_dir(obj, cache).is_dir():
+    known = sorted(p.name for p in object_dir("", cache).iterdir() if p.is_dir())
+    raise MyoDexError(f"unknown object {obj!r}; accepted: {', '.join(known)}")
+  directory = hand_dir(cache)
+  path = directory / f"myodex_{obj}.xml"
+  text = SCENE_TEMPLATE.read_text().replace("{object}", obj)
+  if not path.exists() or path.read_text() != text:
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".myodex_{obj}.", suffix=".xml")
+    with os.fdopen(fd, "w") as f:
+      f.write(text)
+    os.replace(tmp, path)
+  return path
+
+
+@functools.cache
+def _compile(obj: str, cache: str | None) -> mujoco.MjModel:
+  model = mujoco.MjModel.from_xml_path(str(scene_path(obj, cache)))
+  # MyoSuite's TrackEnv hides the skin of the hand ("body" geom); do the same so the models agree.
+  model.geom_rgba[model.geom("body").id, 3] = 0.0
+  return model
+
+
+def compile_scene(obj: str, cache: str | os.PathLike | None = None) -> mujoco.MjModel:
+  """A fresh copy of the compiled scene for `obj` (compiled once per process and object)."""
+  return copy.copy(_compile(obj, str(cache) if cache else None))
+
+
+@dataclass
+class TaskScene:
+  """A task ready to simulate: its model, reference, pre-grasp state and the ids the task terms read."""
+
+  task: registry.TaskSpec
+  model: mujoco.MjModel
+  reference: Reference
+  qpos_init: np.ndarray
+  """Pre-grasp qpos (nq,)."""
+  object_body: int
+  wrist_body: int
+  lift_z: float
+  """Object COM height at qpos0 plus LIFT_THRESHOLD."""
+
+  @property
+  def name(self) -> str:
+    return self.task.name
+
+
+def load_task(name: str | registry.TaskSpec, cache: str | os.PathLike | None = None) -> TaskScene:
+  """Compiles the scene of a task (paper name or MyoSuite id) and loads its reference."""
+  task = name if isinstance(name, registry.TaskSpec) else registry.get_task(name)
+  model = compile_scene(task.object, cache)
+  reference = load_reference(reference_path(task, cache))
+  object_body = model.body(task.object).id
+  data = mujoco.MjData(model)
+  mujoco.mj_forward(model, data)
+  lift_z = float(data.xipos[object_body, 2]) + LIFT_THRESHOLD
+  if model.nq != NROBOT + 6:
+    raise MyoDexError(f"scene for {task.object} has nq {model.nq}, expected {NROBOT + 6}")
+  return TaskScene(
+    task=task,
+    model=model,
+    reference=reference,
+    qpos_init=pregrasp_qpos(reference, model.qpos0),
+    object_body=object_body,
+    wrist_body=model.body(WRIST_BODY).id,
+    lift_z=lift_z,
+  )
+
+
+def object_geoms(model: mujoco.MjModel, body: int) -> np.ndarray:
+  """Ids of the geoms of the object body: the visual mesh first, then the convex pieces."""
+  return np.flatnonzero(model.geom_bodyid == body)
+
+
+def model_info(scene: TaskScene) -> dict:
+  """Dimensions of a task's model, as `myodex info` prints them."""
+  m = scene.model
+  pieces = [g for g in object_geoms(m, scene.object_body) if m.geom_group[g] == 3]
+  return {
+    "task": scene.task.name,
+    "id": scene.task.id,
+    "object": scene.task.object,
+    "nq": m.nq,
+    "nv": m.nv,
+    "nu": m.nu,
+    "na": m.na,
+    "nbody": m.nbody,
+    "ngeom": m.ngeom,
+    "ntendon": m.ntendon,
+    "nwrap": m.nwrap,
+    "nmesh": m.nmesh,
+    "object_pieces": len(pieces),
+    "timestep": m.opt.timestep,
+    "reference_frames": scene.reference.nframe,
+  }
