@@ -1,0 +1,169 @@
+"""A mixed-task model: one MuJoCo Warp model whose worlds each hold a different MyoDM object.
+
+Small batches waste the GPU (SPEC §6), so a multi-task batch is one model, not a model per object. MuJoCo Warp
+supports per-world meshes: `geom_dataid` and the inertia fields carry a leading world dimension, and a mesh geom
+whose `geom_dataid` is -1 is absent from that world.
+
+The mixed MjModel is the scene of the first object whose object body also holds every other object's geoms
+(visual mesh and convex pieces, meshes renamed `<object>/<mesh>`). A world holding object o keeps o's geoms and
+drops the others (`geom_dataid` -1), and takes the object body's mass and inertia and the inverse weights of the
+object joints from o's own compiled scene. Each world is then the single-object model of its task: no quantity
+is recomputed, and `set_const` is not needed.
+
+Every object keeps geoms of its own rather than sharing padded slots: MuJoCo builds the convex hulls that
+collision needs only for meshes that a colliding geom uses, so a mesh reachable only through a per-world
+`geom_dataid` would have none.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from myodex_warp.sim import scene as scene_lib
+
+OBJECT_BODY = "object"
+# Per-world fields taken whole from each object's own scene.
+_INERTIA_FIELDS = (
+  "body_ipos",
+  "body_iquat",
+  "body_mass",
+  "body_subtreemass",
+  "body_inertia",
+  "body_invweight0",
+  "dof_invweight0",
+)
+_GEOM_ATTRS = (
+  "type",
+  "contype",
+  "conaffinity",
+  "condim",
+  "group",
+  "priority",
+  "friction",
+  "margin",
+  "gap",
+  "solref",
+  "solimp",
+  "solmix",
+  "density",
+  "rgba",
+  "pos",
+  "quat",
+)
+
+
+@dataclass
+class MixedModel:
+  """The host side of a mixed model.
+
+  Attributes:
+    model: the mixed MjModel (its own object inertia is that of objects[0]).
+    objects: the distinct objects, in the order of `world_object` indices.
+    singles: each object's own compiled scene, the reference the worlds must match.
+    object_geoms: per object, the ids in `model` of its geoms (visual mesh first).
+    world_object: (nworld,) index into `objects` of the object each world holds.
+    fields: per-world values (nworld, ...) of the batched MuJoCo Warp fields.
+  """
+
+  model: mujoco.MjModel
+  objects: tuple[str, ...]
+  singles: tuple[mujoco.MjModel, ...]
+  object_geoms: tuple[np.ndarray, ...]
+  world_object: np.ndarray
+  fields: dict[str, np.ndarray]
+
+  @property
+  def nworld(self) -> int:
+    return int(self.world_object.shape[0])
+
+  @property
+  def object_body(self) -> int:
+    return self.model.body(OBJECT_BODY).id
+
+
+def _object_meshes(spec: mujoco.MjSpec, obj: str) -> list[mujoco.MjsMesh]:
+  return [m for m in spec.meshes if f"object_sim/{obj}/" in m.file.replace(os.sep, "/")]
+
+
+def build_spec(objects: tuple[str, ...], cache: str | os.PathLike | None = None) -> mujoco.MjSpec:
+  """The mixed scene's MjSpec: objects[0]'s scene whose object body holds every object's geoms."""
+  specs = {o: mujoco.MjSpec.from_file(str(scene_lib.scene_path(o, cache))) for o in objects}
+  base_obj = objects[0]
+  spec = specs[base_obj]
+  mesh_dir = scene_lib.hand_dir(cache)
+  body = spec.body(base_obj)
+  # Mesh names repeat between objects (every object has "contact0"), so each object's meshes are renamed
+  # "<object>/<mesh>"; added meshes get absolute paths, which MuJoCo does not prefix with meshdir.
+  for mesh in _object_meshes(spec, base_obj):
+    old, mesh.name = mesh.name, f"{base_obj}/{mesh.name}"
+    for geom in body.geoms:
+      if geom.meshname == old:
+        geom.meshname = mesh.name
+  for obj in objects[1:]:
+    other = specs[obj]
+    for mesh in _object_meshes(other, obj):
+      added = spec.add_mesh()
+      added.name = f"{obj}/{mesh.name}"
+      added.file = str((mesh_dir / other.meshdir / mesh.file).resolve())
+      added.scale = mesh.scale
+    for geom in other.body(obj).geoms:
+      added = body.add_geom()
+      for attr in _GEOM_ATTRS:
+        setattr(added, attr, getattr(geom, attr))
+      added.name = geom.name
+      added.meshname = f"{obj}/{geom.meshname}"
+  body.name = OBJECT_BODY
+  return spec
+
+
+def build_mixed(objects: tuple[str, ...], world_object: np.ndarray, cache: str | os.PathLike | None = None) -> MixedModel:
+  """Builds the mixed model for `objects`, world w holding objects[world_object[w]]."""
+  objects = tuple(objects)
+  world_object = np.asarray(world_object, dtype=np.int64)
+  if world_object.ndim != 1 or world_object.size == 0 or world_object.min() < 0 or world_object.max() >= len(objects):
+    raise ValueError(f"world_object must index the {len(objects)} objects, got {world_object}")
+  if world_object.size == 1:
+    # MuJoCo Warp drops absent meshes only when geom_dataid has more than one row, so one world is built
+    # from its own object alone.
+    objects, world_object = (objects[world_object[0]],), np.zeros(1, dtype=np.int64)
+  mjm = build_spec(objects, cache).compile()
+  mjm.geom_rgba[mjm.geom("body").id, 3] = 0.0
+  singles = tuple(scene_lib.compile_scene(o, cache) for o in objects)
+  object_geoms = tuple(
+    np.array([mjm.geom(single.geom(int(g)).name).id for g in scene_lib.object_geoms(single, single.body(o).id)])
+    for o, single in zip(objects, singles)
+  )
+  all_object_geoms = scene_lib.object_geoms(mjm, mjm.body(OBJECT_BODY).id)
+  dataid = np.tile(mjm.geom_dataid, (len(objects), 1))
+  for row, geoms in zip(dataid, object_geoms):
+    row[np.setdiff1d(all_object_geoms, geoms)] = -1
+  fields = {"geom_dataid": dataid[world_object]}
+  for field in _INERTIA_FIELDS:
+    values = np.stack([np.asarray(getattr(single, field)) for single in singles])
+    if np.any(values != values[:1]):
+      fields[field] = values[world_object]
+  return MixedModel(model=mjm, objects=objects, singles=singles, object_geoms=object_geoms, world_object=world_object, fields=fields)
+
+
+def put_mixed(mixed: MixedModel, device=None):
+  """Copies a mixed model to the device as a MuJoCo Warp Model with per-world fields."""
+  import mujoco_warp as mjw
+  import warp as wp
+
+  with wp.ScopedDevice(device):
+    m = mjw.put_model(mixed.model, batch_sizes={f: mixed.nworld for f in mixed.fields})
+    for field, values in mixed.fields.items():
+      current = getattr(m, field)
+      setattr(m, field, wp.array(values.astype(_np_dtype(current)), dtype=current.dtype))
+  return m
+
+
+def _np_dtype(array) -> type:
+  import warp as wp
+
+  scalar = getattr(array.dtype, "_wp_scalar_type_", array.dtype)
+  return wp.dtype_to_numpy(scalar)

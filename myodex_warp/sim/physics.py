@@ -1,0 +1,192 @@
+"""Physics backends: the batched state the task terms read, and one control step of physics.
+
+Every backend exposes the same torch tensors, so observation, reward, termination and reset terms are
+written once:
+
+  qpos           (nworld, nq)     joint positions
+  qvel           (nworld, nv)     joint velocities
+  act            (nworld, na)     muscle activations
+  ctrl           (nworld, nu)     controls, written by the env before `step`
+  actuator_force (nworld, nu)
+  xipos          (nworld, nbody, 3)     body COM positions, consistent with qpos after `step`
+  ximat          (nworld, nbody, 3, 3)  body inertial-frame orientations
+
+`step()` advances every world by `nsubstep` physics steps and refreshes the kinematics, so that `xipos` and
+`ximat` describe the new qpos (MyoSuite computes its observation after an `mj_forward` of the new state).
+`set_state(worlds, qpos, qvel)` resets the selected worlds as `mj_resetData` followed by setting qpos and qvel.
+
+`WarpPhysics` runs MuJoCo Warp on CUDA (the control step captured in one CUDA graph) or on Warp's CPU device.
+The tensors are zero-copy views of the MuJoCo Warp arrays, so writing `ctrl` in place feeds the captured
+graph, and no step synchronises with the host.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+import torch
+
+from myodex_warp.errors import MyoDexError
+from myodex_warp.sim.mixed import MixedModel, put_mixed
+
+
+@dataclass
+class PhysicsCfg:
+  """Settings of the physics backend."""
+
+  backend: str = "auto"
+  """`warp` (MuJoCo Warp), `mujoco` (MuJoCo C on all CPU cores) or `auto`: mujoco on the CPU, warp on CUDA."""
+  nsubstep: int = 10
+  """Physics steps per control step (0.002 s each: the control step is 0.02 s)."""
+  nconmax: int = 160
+  """Contacts per world. Measured maxima on MyoDM scenes stay below 100 (docs/architecture.md)."""
+  njmax: int = 600
+  """Constraint rows per world."""
+  naccdmax: int | None = None
+  """Slots of the convex-collision buffer for all worlds; None lets MuJoCo Warp choose."""
+  ccd_iterations: int | None = None
+  """Override of the model's `opt.ccd_iterations` (35); it changes physics, so check parity first."""
+  graph: bool = True
+  """Capture the control step in a CUDA graph (CUDA only)."""
+  nthread: int | None = None
+  """Threads of the MuJoCo C backend; None uses every CPU core."""
+
+
+def resolve_backend(backend: str, device: str) -> str:
+  """`auto` picks MuJoCo C on the CPU and MuJoCo Warp on CUDA; anything else must be `warp` or `mujoco`."""
+  if backend == "auto":
+    return "warp" if device.startswith("cuda") else "mujoco"
+  if backend not in ("warp", "mujoco"):
+    raise MyoDexError(f"unknown physics backend {backend!r}; accepted: auto, warp, mujoco")
+  if backend == "mujoco" and not device.startswith("cpu"):
+    raise MyoDexError(f"the mujoco physics backend runs on the CPU, not on {device!r}; use --physics.backend warp")
+  return backend
+
+
+def check_device(device: str) -> str:
+  """Checks that `device` is `cpu`, `cuda` or `cuda:N` and exists, and returns it."""
+  if device == "cpu":
+    return device
+  if device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit()):
+    if not torch.cuda.is_available():
+      raise MyoDexError(f"device {device!r} is not available here (no CUDA GPU found); accepted: cpu")
+    index = int(device[5:]) if ":" in device else 0
+    if index >= torch.cuda.device_count():
+      raise MyoDexError(f"device {device!r} does not exist; accepted: cpu, " + ", ".join(f"cuda:{i}" for i in range(torch.cuda.device_count())))
+    return device
+  raise MyoDexError(f"unknown device {device!r}; accepted: cpu, cuda, cuda:N")
+
+
+@dataclass
+class Overflow:
+  """Buffer usage after a step: the largest per-world counts seen and whether any buffer overflowed."""
+
+  ncon_max: int = 0
+  nefc_max: int = 0
+  overflowed: bool = False
+  messages: list[str] = field(default_factory=list)
+
+
+class WarpPhysics:
+  """MuJoCo Warp over a mixed model; see the module docstring for the tensors it exposes."""
+
+  def __init__(self, mixed: MixedModel, device: str, cfg: PhysicsCfg):
+    import mujoco_warp as mjw
+    import warp as wp
+
+    self._mjw = mjw
+    self._wp = wp
+    self.cfg = cfg
+    self.device = device
+    self.nworld = mixed.nworld
+    self.model_host = mixed.model
+    if cfg.ccd_iterations is not None:
+      mixed.model.opt.ccd_iterations = cfg.ccd_iterations
+    wp.config.quiet = True
+    wp.init()
+    self._wp_device = wp.get_device(device)
+    with wp.ScopedDevice(self._wp_device):
+      self.m = put_mixed(mixed, self._wp_device)
+      self.d = mjw.make_data(mixed.model, nworld=self.nworld, nconmax=cfg.nconmax, njmax=cfg.njmax, naccdmax=cfg.naccdmax)
+    view = wp.to_torch
+    self.qpos = view(self.d.qpos)
+    self.qvel = view(self.d.qvel)
+    self.act = view(self.d.act)
+    self.ctrl = view(self.d.ctrl)
+    self.actuator_force = view(self.d.actuator_force)
+    self.xipos = view(self.d.xipos)
+    self.ximat = view(self.d.ximat)
+    self.ten_length = view(self.d.ten_length)
+    self.time = view(self.d.time)
+    self._nacon = view(self.d.nacon)
+    self._nefc = view(self.d.nefc)
+    self._graph = None
+    self._use_graph = cfg.graph and self._wp_device.is_cuda
+
+  def _substeps(self) -> None:
+    for _ in range(self.cfg.nsubstep):
+      self._mjw.step(self.m, self.d)
+    # mj_step leaves the kinematics of the state before its last integration; refresh them so that the
+    # task terms read the pose of the new qpos, as MyoSuite does after its mj_forward.
+    self._mjw.kinematics(self.m, self.d)
+
+  def step(self) -> None:
+    wp = self._wp
+    with wp.ScopedDevice(self._wp_device):
+      if not self._use_graph:
+        self._substeps()
+        return
+      if self._graph is None:
+        # The first launch compiles and loads every kernel; capture only afterwards.
+        self._substeps()
+        with wp.ScopedCapture() as capture:
+          self._substeps()
+        self._graph = capture.graph
+        return
+      wp.capture_launch(self._graph)
+
+  def set_state(self, worlds: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+    """Resets `worlds` (a bool mask (nworld,) or indices) to qpos, qvel with zero act and ctrl."""
+    self.qpos[worlds] = qpos.to(self.qpos.dtype)
+    self.qvel[worlds] = qvel.to(self.qvel.dtype)
+    self.act[worlds] = 0.0
+    self.ctrl[worlds] = 0.0
+    self.time[worlds] = 0.0
+    with self._wp.ScopedDevice(self._wp_device):
+      self._mjw.kinematics(self.m, self.d)
+
+  def forward(self) -> None:
+    """Recomputes the kinematics of the current qpos of every world."""
+    with self._wp.ScopedDevice(self._wp_device):
+      self._mjw.kinematics(self.m, self.d)
+
+  def overflow(self) -> Overflow:
+    """Reads and clears MuJoCo Warp's per-world overflow bitmask and the buffer counters.
+
+    It synchronises with the device, so call it once per iteration, not per step. Reaching the solver's
+    iteration limit is not an overflow and is ignored.
+    """
+    from mujoco_warp._src.types import OverflowType
+
+    flags = int(np.bitwise_or.reduce(self.d.overflow.numpy()))
+    self.d.overflow.zero_()
+    flags &= ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+    out = Overflow(ncon_max=int(self._nacon.max().item()), nefc_max=int(self._nefc.max().item()))
+    if flags:
+      out.overflowed = True
+      names = [f.name for f in OverflowType if f.value and f.value != OverflowType.ALL and flags & f.value]
+      out.messages.append(
+        f"MuJoCo Warp buffers overflowed ({', '.join(names)}): results are wrong; raise --physics.nconmax "
+        f"(now {self.cfg.nconmax} per world), --physics.njmax (now {self.cfg.njmax}) or --physics.naccdmax"
+      )
+    return out
+
+
+def mujoco_forward(model: mujoco.MjModel, qpos: np.ndarray) -> mujoco.MjData:
+  """An MjData at `qpos` after `mj_forward`, for checks against MuJoCo C."""
+  data = mujoco.MjData(model)
+  data.qpos[:] = qpos
+  mujoco.mj_forward(model, data)
+  return data
