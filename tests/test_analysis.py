@@ -247,11 +247,13 @@ def test_report_tables(tmp_path, eval_files):
   assert header + " |" in lines
   missing = " | ".join(["—"] * 5)
   assert f"| cup-drink1 | pretrain | 0.95 | 5.0 | 0.10 | yes | 3952 | {missing} | {missing} | {missing} |" in lines
-  assert "| mouse-lift | held-out | 0.90 | 5.0 | 0.10 | yes | 5000 | 0.60 | 5.0 | 0.10 | no | — | 0.85 | 5.0 | 0.10 | yes | 2470 |" in text
+  mouse = "| mouse-lift | held-out | 0.90 | 5.0 | 0.10 | yes | 5000 | 0.60 | 5.0 | 0.10 | no | — | 0.85 | 5.0 | 0.10 | yes | 2470 |"
+  assert f"{mouse} 0.90 | 5.0 | 0.10 | yes | 1880 |" in lines
   tasks = [line.split(" | ")[0][2:] for line in lines if " | pretrain | " in line or " | held-out | " in line]
   assert tasks == ["airplane-lift", "apple-lift", "cup-drink1", "mouse-lift"]
   assert "![vaf](figs/vaf.png)" in lines
-  assert "| myodex14_noise.json | finetune | MyoDex-14 | runs/MyoDex-14/model_12500.pt | 12.5k | 51.2M | 50 | 2 | 0.05 |" in lines
+  noisy = "| myodex14_noise.json | finetune | MyoDex-14 | runs/MyoDex-14/model_12500.pt | 12.5k | 51.2M | 50 | 2 | 0.05 |"
+  assert noisy in lines
 
 
 def test_report_main_without_baselines_shows_dashes(tmp_path, eval_files):
@@ -326,7 +328,9 @@ def test_load_eval_fills_optional_fields(tmp_path):
 
 def _sweep(label: str, successes: list[float]) -> list[dict]:
   levels = (0.0, 10.0, 50.0, 100.0)
-  return [_eval("finetune", label, {"mouse-lift": _task(s), "apple-lift": _task(s / 2)}, noise_mm=n) for n, s in zip(levels, successes)]
+  return [
+    _eval("finetune", label, {"mouse-lift": _task(s), "apple-lift": _task(s / 2)}, noise_mm=n) for n, s in zip(levels, successes)
+  ]
 
 
 def test_noise_curve_and_plot(tmp_path):
@@ -335,12 +339,14 @@ def test_noise_curve_and_plot(tmp_path):
   np.testing.assert_array_equal(levels, [0, 10, 50, 100])
   np.testing.assert_allclose(mean, [0.675, 0.6, 0.525, 0.45])
   np.testing.assert_allclose(std, [0.225, 0.2, 0.175, 0.15])
-  path = noise.plot_noise_sweep({"MyoDex-14": docs, "Expert": _sweep("Expert", [0.6, 0.4, 0.2, 0.1])}, tmp_path / "noise.png")
+  sweeps = {"MyoDex-14": docs, "Expert": _sweep("Expert", [0.6, 0.4, 0.2, 0.1])}
+  path = noise.plot_noise_sweep(sweeps, tmp_path / "noise.png")
   assert _png_ok(path)
 
 
 def test_noise_main_groups_files_by_label(tmp_path):
-  files = [_write(tmp_path, f"{d['label']}_{d['noise_mm']:g}.json", d) for d in _sweep("A", [0.9, 0.8, 0.7, 0.6]) + _sweep("B", [1, 1, 1, 1])]
+  docs = _sweep("A", [0.9, 0.8, 0.7, 0.6]) + _sweep("B", [1, 1, 1, 1])
+  files = [_write(tmp_path, f"{d['label']}_{d['noise_mm']:g}.json", d) for d in docs]
   assert _png_ok(noise.main(noise.NoiseArgs(evals=tuple(files), out=tmp_path / "n" / "noise.png")))
 
 

@@ -37,9 +37,9 @@ def test_mixed_worlds_match_their_single_object_models():
   physics = WarpPhysics(mixed, "cpu", PhysicsCfg(backend="warp"))
   singles = [WarpPhysics(mixed_lib.build_mixed((objects[i],), np.zeros(1, dtype=int)), "cpu", PhysicsCfg(backend="warp")) for i in world_task]
   for w, single in enumerate(singles):
-    single.set_state(torch.tensor([0]), torch.tensor(tasks[world_task[w]].qpos_init[None]), torch.zeros(1, 35))
+    single.set_state(torch.tensor([True]), torch.tensor(tasks[world_task[w]].qpos_init[None]), torch.zeros(1, 35))
   rng = np.random.default_rng(1)
-  worlds = torch.arange(4)
+  worlds = torch.ones(4, dtype=torch.bool)
   worst = np.zeros((4, 3))
   for _ in range(NSTEP):
     ctrl = torch.tensor(rng.uniform(0.0, 1.0, (4, 45)))

@@ -47,7 +47,7 @@ def test_warp_matches_mujoco_c(name):
   worst = dict(qpos=0.0, qvel=0.0, act=0.0, force=0.0, ten=0.0)
   for _ in range(NSTEP):
     ctrl = rng.uniform(0.0, 1.0, task.model.nu)
-    physics.set_state(torch.tensor([0]), torch.tensor(data.qpos[None]), torch.tensor(data.qvel[None]))
+    physics.set_state(torch.tensor([True]), torch.tensor(data.qpos[None]), torch.tensor(data.qvel[None]))
     physics.act[0] = torch.tensor(data.act)
     physics.time[0] = data.time
     physics.ctrl[0] = torch.tensor(ctrl)

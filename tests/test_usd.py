@@ -107,8 +107,9 @@ def test_stage_timing_and_units(stage, exported):
 
 def test_export_is_fast(exported):
   seconds = exported[1]["write_seconds"]
-  per_frame = seconds / (NFRAME * len(TASKS))
-  print(f"\n{exported[0].suffix}: {seconds:.3f} s for {len(TASKS)} worlds x {NFRAME} frames, {1e3 * per_frame:.2f} ms a frame a world")
+  nworld = len(TASKS)
+  per_frame = 1e3 * seconds / (NFRAME * nworld)
+  print(f"\n{exported[0].suffix}: {seconds:.3f} s for {nworld} worlds x {NFRAME} frames, {per_frame:.2f} ms each")
   assert seconds < 1.0
 
 
@@ -150,7 +151,8 @@ def test_muscle_curves_follow_wrap_points_and_activation(stage, recording):
       points = np.array(curve.GetPointsAttr().Get(time))
       np.testing.assert_allclose(points, recording.wrap_points[k][time][t], atol=1e-5)
       assert list(curve.GetCurveVertexCountsAttr().Get(time)) == [len(points)]
-    a = next(a for a in range(model.nu) if model.actuator_trnid[a, 0] == t and model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_TENDON)
+    tendon_actuators = model.actuator_trntype == mujoco.mjtTrn.mjTRN_TENDON
+    a = int(np.flatnonzero(tendon_actuators & (model.actuator_trnid[:, 0] == t))[0])
     level = recording.rollout.act[:, k, model.actuator_actadr[a]]
     lo, hi = int(np.argmin(level)), int(np.argmax(level))
     assert level[hi] - level[lo] > 0.1

@@ -34,8 +34,8 @@ def noise_curve(label: str, docs: list[dict]) -> tuple[np.ndarray, np.ndarray, n
   for level, level_tasks in zip(levels[1:], tasks[1:]):
     if set(level_tasks) != set(tasks[0]):
       raise MyoDexError(
-        f"noise sweep {label!r} evaluates tasks {sorted(level_tasks)} at {level:g} mm but {sorted(tasks[0])} at {levels[0]:g} mm; "
-        "evaluate the same tasks at every noise level"
+        f"noise sweep {label!r} evaluates tasks {sorted(level_tasks)} at {level:g} mm but {sorted(tasks[0])} "
+        f"at {levels[0]:g} mm; evaluate the same tasks at every noise level"
       )
   success = [np.array([entry["success"] for entry in level_tasks.values()]) for level_tasks in tasks]
   return np.array(levels), np.array([s.mean() for s in success]), np.array([s.std() for s in success])

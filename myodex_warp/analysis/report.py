@@ -29,9 +29,9 @@ a prior, whose `label` names the prior.
 
 The report groups documents into policies: `expert` and `scratch` documents form "Expert", `student` documents
 "Student", `prior` documents "<label> prior" and `finetune` documents "<label>". Only documents with
-`noise_mm` 0 enter the tables (noisy ones are for `noise.plot_noise_sweep`). Table 1 takes the held-out tasks (the split
-`heldout43`); its MyoDex row is the fine-tuned policy labelled "MyoDex" or "MyoDex-14". Table 2 takes the
-fine-tuned policies labelled "MyoDex-<n>" on the tasks all of them were evaluated on.
+`noise_mm` 0 enter the tables (noisy ones are for `noise.plot_noise_sweep`). Table 1 takes the held-out tasks
+(the split `heldout43`); its MyoDex row is the fine-tuned policy labelled "MyoDex" or "MyoDex-14". Table 2
+takes the fine-tuned policies labelled "MyoDex-<n>" on the tasks all of them were evaluated on.
 """
 
 from __future__ import annotations
@@ -256,8 +256,8 @@ def table1(policies: dict[str, dict[str, dict]]) -> list[str]:
       raise MyoDexError(f"fine-tuned policies labelled {' and '.join(present)} are both given; Table 1's MyoDex row takes one")
     entries = [entry for policy in present for task, entry in policies[policy].items() if task in heldout]
     rows.append([name, *_stats(entries), *PAPER_TABLE1[name]])
-  header = ["Based on", "Solved", "Success", "Iter. to solve", "Samples to solve", "Paper solved", "Paper success", "Paper iter. to solve"]
-  return _table(header, rows)
+  header = ["Based on", "Solved", "Success", "Iter. to solve", "Samples to solve"]
+  return _table(header + ["Paper solved", "Paper success", "Paper iter. to solve"], rows)
 
 
 def table2(policies: dict[str, dict[str, dict]]) -> list[str]:
@@ -289,6 +289,7 @@ def _task_set(task: str) -> str:
 
 
 def _task_cells(entry: dict | None) -> list[str]:
+  """The five per-task cells of one policy: S, E (mm), O (rad), solved, iterations to solve."""
   if entry is None:
     return [MISSING] * 5
   iterations = entry["iterations_to_solve"]
@@ -304,8 +305,12 @@ def _task_cells(entry: dict | None) -> list[str]:
 def task_table(policies: dict[str, dict[str, dict]]) -> list[str]:
   """Per-task table in the manner of Table A.2: S, E (mm), O (rad), solved and iterations to solve per policy."""
   tasks = _task_order({task for entries in policies.values() for task in entries})
-  header = ["Task", "Set"] + [f"{policy} {column}" for policy in policies for column in ("S", "E (mm)", "O (rad)", "solved", "it. to solve")]
-  rows = [[task, _task_set(task)] + [cell for entries in policies.values() for cell in _task_cells(entries.get(task))] for task in tasks]
+  columns = ("S", "E (mm)", "O (rad)", "solved", "it. to solve")
+  header = ["Task", "Set"] + [f"{policy} {column}" for policy in policies for column in columns]
+  rows = [
+    [task, _task_set(task)] + [cell for entries in policies.values() for cell in _task_cells(entries.get(task))]
+    for task in tasks
+  ]
   return _table(header, rows)
 
 
@@ -345,8 +350,8 @@ def make_report(eval_files: Sequence[Path], out: Path, figures: Sequence[Path] =
   lines = [
     "# MyoDex evaluation report",
     "",
-    f"A task is solved when its success S (fraction of steps with object position error below 1 cm) is at least {SOLVED_SUCCESS}. "
-    f"Policies missing from a table show {MISSING}.",
+    "A task is solved when its success S (fraction of steps with object position error below 1 cm) is at least "
+    f"{SOLVED_SUCCESS}. Policies missing from a table show {MISSING}.",
     "",
     "## Evaluations",
     "",

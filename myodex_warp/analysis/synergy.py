@@ -264,7 +264,8 @@ def plot_similarity(result: dict, path: str | Path, title: str = "") -> Path:
     ax.text(j, i, str(count), ha="center", va="center", color="white" if count < result["n_synergies"] / 2 else "black")
   ax.set_xticks(range(len(tasks)), tasks, rotation=90)
   ax.set_yticks(range(len(tasks)), tasks)
-  heading = f"{title}: shared synergies (cos ≥ {result['threshold']})" if title else f"Shared synergies (cos ≥ {result['threshold']})"
+  heading = f"shared synergies (cos ≥ {result['threshold']})"
+  heading = f"{title}: {heading}" if title else heading.capitalize()
   if result["mean_shared"] is not None:
     heading += f"\n{result['mean_shared']:.2f} ± {result['std_shared']:.2f} between distinct tasks"
   ax.set_title(heading, fontsize=9)
@@ -298,7 +299,8 @@ def write_synergy_report(results: dict[str, dict], out_dir: str | Path) -> list[
   summary = out_dir / "synergy.json"
   summary.write_text(json.dumps({"format": SYNERGY_FORMAT, "results": results}, indent=1))
   written = [summary, plot_vaf(results, out_dir / "vaf.png")]
-  written += [plot_similarity(result, out_dir / f"similarity_{names[label]}.png", label) for label, result in results.items()]
+  for label, result in results.items():
+    written.append(plot_similarity(result, out_dir / f"similarity_{names[label]}.png", label))
   return written
 
 
@@ -309,7 +311,8 @@ def load_activations(path: str | Path) -> dict[str, np.ndarray]:
     with np.load(path) as archive:
       activations = {task: archive[task] for task in archive.files}
   except (OSError, ValueError) as error:
-    raise MyoDexError(f"{path}: cannot read muscle activations ({error}); expected an .npz of task -> (nrollout, T, na)") from None
+    expected = "expected an .npz of task name -> (nrollout, T, na)"
+    raise MyoDexError(f"{path}: cannot read muscle activations ({error}); {expected}") from None
   if not activations:
     raise MyoDexError(f"{path}: holds no task activations")
   return activations

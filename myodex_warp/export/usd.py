@@ -269,8 +269,9 @@ class _Prototypes:
 def _define_geom(stage: Usd.Stage, path: Sdf.Path, model: mujoco.MjModel, g: int, prototypes: _Prototypes):
   """Defines geom `g` at `path` in its own frame, with a transform op for its pose.
 
-  Returns the transform op's attribute. Boxes and ellipsoids are a unit cube and sphere scaled by a static
-  scale op placed after the transform, so the transform's translation stays the geom's position.
+  Returns the gprim and its transform op's attribute. Boxes and ellipsoids are a cube and a sphere of half-size
+  1 scaled by a static scale op placed after the transform, so the transform's translation stays the geom's
+  position.
   """
   size = model.geom_size[g]
   kind = mujoco.mjtGeom(int(model.geom_type[g]))
@@ -332,18 +333,20 @@ def _muscle_acts(model: mujoco.MjModel) -> dict[int, int]:
 
 
 class _Muscles:
-  """The BasisCurves of world's spatial tendons and the time samples they take per frame."""
+  """The BasisCurves of one world's spatial tendons and the time samples they take per frame."""
 
   def __init__(self, stage: Usd.Stage, model: mujoco.MjModel, scope: Sdf.Path):
     # Fixed tendons (joint wraps) have no path in space to draw.
-    self.tendons = [t for t in range(model.ntendon) if model.wrap_type[model.tendon_adr[t]] != mujoco.mjtWrap.mjWRAP_JOINT]
+    joint = mujoco.mjtWrap.mjWRAP_JOINT
+    self.tendons = [t for t in range(model.ntendon) if model.wrap_type[model.tendon_adr[t]] != joint]
     acts = _muscle_acts(model)
     taken = set()
     self.paths = []
     self.colored = []
     """(index into self.tendons, act index) of the tendons coloured by activation."""
     for j, t in enumerate(self.tendons):
-      curve = UsdGeom.BasisCurves.Define(stage, scope.AppendChild(_identifier(model.tendon(t).name, f"tendon_{t}", taken)))
+      name = _identifier(model.tendon(t).name, f"tendon_{t}", taken)
+      curve = UsdGeom.BasisCurves.Define(stage, scope.AppendChild(name))
       curve.CreateTypeAttr(UsdGeom.Tokens.linear)
       curve.CreateWidthsAttr([TENDON_WIDTH])
       curve.SetWidthsInterpolation(UsdGeom.Tokens.constant)
@@ -356,10 +359,8 @@ class _Muscles:
       self.paths.append(tuple(attr.GetPath() for attr in attrs))
     self.last_counts = [None] * len(self.tendons)
     # Only tendons routed over a pulley have placeholder points to split their path at.
-    self.pulleys = [
-      bool(np.any(model.wrap_type[model.tendon_adr[t] : model.tendon_adr[t] + model.tendon_num[t]] == mujoco.mjtWrap.mjWRAP_PULLEY))
-      for t in self.tendons
-    ]
+    wraps = [slice(model.tendon_adr[t], model.tendon_adr[t] + model.tendon_num[t]) for t in self.tendons]
+    self.pulleys = [bool(np.any(model.wrap_type[w] == mujoco.mjtWrap.mjWRAP_PULLEY)) for w in wraps]
     self.color_low, self.color_high = np.array(ACT_COLOR_LOW), np.array(ACT_COLOR_HIGH)
 
   def write(self, layer: Sdf.Layer, data: mujoco.MjData, i: int, act: np.ndarray) -> None:

@@ -18,10 +18,19 @@ written once:
 `WarpPhysics` runs MuJoCo Warp on CUDA (the control step captured in one CUDA graph) or on Warp's CPU device.
 The tensors are zero-copy views of the MuJoCo Warp arrays, so writing `ctrl` in place feeds the captured
 graph, and no step synchronises with the host.
+
+`MujocoPhysics` runs MuJoCo C on every CPU core, 10-20 times faster than MuJoCo Warp on Warp's CPU device
+(SPEC §6). Each world steps its own object's single-object model with a persistent MjData; the tensors are
+zero-copy views of float64 numpy arrays that are the state, copied into each MjData before a step and back
+after it. `make_physics` picks the backend that `PhysicsCfg.backend` asks for.
 """
 
 from __future__ import annotations
 
+import copy
+import os
+import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import mujoco
@@ -120,6 +129,7 @@ class WarpPhysics:
     self.ximat = view(self.d.ximat)
     self.ten_length = view(self.d.ten_length)
     self.time = view(self.d.time)
+    self._qacc_warmstart = view(self.d.qacc_warmstart)
     self._nacon = view(self.d.nacon)
     self._nefc = view(self.d.nefc)
     self._graph = None
@@ -147,13 +157,17 @@ class WarpPhysics:
         return
       wp.capture_launch(self._graph)
 
-  def set_state(self, worlds: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
-    """Resets `worlds` (a bool mask (nworld,) or indices) to qpos, qvel with zero act and ctrl."""
-    self.qpos[worlds] = qpos.to(self.qpos.dtype)
-    self.qvel[worlds] = qvel.to(self.qvel.dtype)
-    self.act[worlds] = 0.0
-    self.ctrl[worlds] = 0.0
-    self.time[worlds] = 0.0
+  def set_state(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+    """Resets the worlds of `mask` (nworld,) to rows of qpos (nworld, nq) and qvel (nworld, nv).
+
+    As `mj_resetData` followed by setting qpos and qvel: act, ctrl, time and the solver warmstart are zeroed.
+    Rows are selected with `torch.where`, not boolean indexing, so no step synchronises with the device.
+    """
+    # torch.where rather than multiplying by the mask: a world reset for non-finite state holds NaN.
+    for target, value in ((self.qpos, qpos), (self.qvel, qvel), (self.act, 0.0), (self.ctrl, 0.0), (self._qacc_warmstart, 0.0)):
+      value = value.to(target.dtype) if isinstance(value, torch.Tensor) else torch.zeros((), dtype=target.dtype, device=target.device)
+      target.copy_(torch.where(mask[:, None], value, target))
+    self.time.copy_(torch.where(mask, torch.zeros_like(self.time), self.time))
     with self._wp.ScopedDevice(self._wp_device):
       self._mjw.kinematics(self.m, self.d)
 
@@ -190,3 +204,133 @@ def mujoco_forward(model: mujoco.MjModel, qpos: np.ndarray) -> mujoco.MjData:
   data.qpos[:] = qpos
   mujoco.mj_forward(model, data)
   return data
+
+
+# MjData fields the mirrors hold (time aside, a scalar of MjData): those read into MjData before a step and
+# those written back after it. qpos, qvel, act and ctrl are both, so that writes to the tensors change the
+# state as they do on MuJoCo Warp.
+_STATE_FIELDS = ("qpos", "qvel", "act", "ctrl")
+_OUTPUT_FIELDS = _STATE_FIELDS + ("actuator_force", "ten_length", "xipos", "ximat")
+_ARENA_WARNINGS = {mujoco.mjtWarning.mjWARN_CONTACTFULL: "contacts", mujoco.mjtWarning.mjWARN_CNSTRFULL: "constraints"}
+
+
+class MujocoPhysics:
+  """MuJoCo C on every CPU core over the worlds of a mixed model; see the module docstring for the tensors.
+
+  World w steps `mixed.singles[mixed.world_object[w]]`, the exact model of its task, whose body ids are those
+  of the mixed model. A thread pool steps chunks of worlds with `mj_step(m, d, nstep)` on persistent MjData,
+  which releases the GIL. On 2 cores this was a few percent faster than `mujoco.rollout.Rollout` (1,940
+  against 1,800 control steps/s at 64 worlds), and it keeps each world's solver warmstart and the actuator
+  forces of the last physics step, which a rollout from states would lose.
+  """
+
+  def __init__(self, mixed: MixedModel, device: str, cfg: PhysicsCfg):
+    resolve_backend("mujoco", device)
+    self.cfg = cfg
+    self.device = device
+    self.nworld = mixed.nworld
+    self.model_host = mixed.model
+    # Copies keep the mixed model's reference scenes unchanged when ccd_iterations is overridden.
+    models = [copy.copy(single) for single in mixed.singles]
+    if cfg.ccd_iterations is not None:
+      for model in models:
+        model.opt.ccd_iterations = cfg.ccd_iterations
+    self._models = [models[o] for o in mixed.world_object]
+    self._datas = [mujoco.MjData(m) for m in self._models]
+    first = self._datas[0]
+    self._arrays = {name: np.zeros((self.nworld, *getattr(first, name).shape)) for name in _OUTPUT_FIELDS}
+    self._arrays["ximat"] = self._arrays["ximat"].reshape(self.nworld, -1, 3, 3)
+    self._time = np.zeros(self.nworld)
+    view = torch.from_numpy
+    self.qpos = view(self._arrays["qpos"])
+    self.qvel = view(self._arrays["qvel"])
+    self.act = view(self._arrays["act"])
+    self.ctrl = view(self._arrays["ctrl"])
+    self.actuator_force = view(self._arrays["actuator_force"])
+    self.xipos = view(self._arrays["xipos"])
+    self.ximat = view(self._arrays["ximat"])
+    self.ten_length = view(self._arrays["ten_length"])
+    self.time = view(self._time)
+    # Per world, the (mirror row, MjData array) pairs to copy, built once so a step only calls np.copyto.
+    self._inputs = [tuple((self._arrays[n][w], getattr(d, n)) for n in _STATE_FIELDS) for w, d in enumerate(self._datas)]
+    self._outputs = [
+      tuple((self._arrays[n][w], getattr(d, n).reshape(self._arrays[n][w].shape)) for n in _OUTPUT_FIELDS) for w, d in enumerate(self._datas)
+    ]
+    nthread = min(cfg.nthread or os.cpu_count() or 1, self.nworld)
+    self._chunks = np.array_split(np.arange(self.nworld), nthread)
+    self._pool = ThreadPoolExecutor(nthread, thread_name_prefix="mujoco-physics")
+    for w in range(self.nworld):
+      self._store(w)
+    self.forward()
+
+  def _load(self, w: int) -> None:
+    for mirror, data in self._inputs[w]:
+      np.copyto(data, mirror)
+    self._datas[w].time = self._time[w]
+
+  def _store(self, w: int) -> None:
+    for mirror, data in self._outputs[w]:
+      np.copyto(mirror, data)
+    self._time[w] = self._datas[w].time
+
+  def _step_world(self, w: int) -> None:
+    m, d = self._models[w], self._datas[w]
+    self._load(w)
+    mujoco.mj_step(m, d, nstep=self.cfg.nsubstep)
+    # mj_step leaves the kinematics of the state before its last integration; refresh them so that the
+    # task terms read the pose of the new qpos, as MyoSuite does after its mj_forward.
+    mujoco.mj_kinematics(m, d)
+    self._store(w)
+
+  def _kinematics_world(self, w: int) -> None:
+    self._load(w)
+    mujoco.mj_kinematics(self._models[w], self._datas[w])
+    self._store(w)
+
+  def _run(self, work, chunks) -> None:
+    """Runs `work(w)` for every world of `chunks`, one chunk a thread, and re-raises the first error."""
+    for _ in self._pool.map(lambda chunk: [work(int(w)) for w in chunk], chunks):
+      pass
+
+  def step(self) -> None:
+    self._run(self._step_world, self._chunks)
+
+  def set_state(self, worlds: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+    """Resets `worlds` (a bool mask (nworld,) or indices) to qpos, qvel with zero act and ctrl."""
+    self.qpos[worlds] = qpos.to(self.qpos.dtype)
+    self.qvel[worlds] = qvel.to(self.qvel.dtype)
+    self.act[worlds] = 0.0
+    self.ctrl[worlds] = 0.0
+    self.time[worlds] = 0.0
+    # mj_resetData also clears what the mirrors do not hold: the solver warmstart and the warning counters.
+    selected = torch.arange(self.nworld)[worlds].numpy()
+    for w in selected:
+      mujoco.mj_resetData(self._models[w], self._datas[w])
+    self._run(self._kinematics_world, np.array_split(selected, len(self._chunks)))
+
+  def forward(self) -> None:
+    """Recomputes the kinematics of the current qpos of every world."""
+    self._run(self._kinematics_world, self._chunks)
+
+  def overflow(self) -> Overflow:
+    """The largest contact and constraint counts of the worlds' last step, and MuJoCo's arena warnings.
+
+    MuJoCo C sizes contacts and constraints in each MjData's arena, so nothing overflows a fixed buffer; a full
+    arena drops contacts or constraints with a warning instead, which is reported (and cleared) here.
+    """
+    out = Overflow(ncon_max=max(d.ncon for d in self._datas), nefc_max=max(d.nefc for d in self._datas))
+    for warning, what in _ARENA_WARNINGS.items():
+      full = [w for w, d in enumerate(self._datas) if d.warning[warning].number > 0]
+      for w in full:
+        self._datas[w].warning[warning].number = 0
+      if full:
+        out.messages.append(f"MuJoCo C's arena filled in {len(full)} worlds (first {full[0]}) and dropped {what}: results are wrong")
+    for message in out.messages:
+      warnings.warn(message, stacklevel=2)
+    return out
+
+
+def make_physics(mixed: MixedModel, device: str, cfg: PhysicsCfg) -> WarpPhysics | MujocoPhysics:
+  """The physics backend that `cfg.backend` selects for `device` (see `resolve_backend`)."""
+  backend = resolve_backend(cfg.backend, device)
+  return (WarpPhysics if backend == "warp" else MujocoPhysics)(mixed, device, cfg)

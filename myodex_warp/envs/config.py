@@ -1,0 +1,38 @@
+"""Configuration of the batched MyoDM environment. Built by factory functions; every field is a CLI flag."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from myodex_warp.mdp.observations import ObservationCfg
+from myodex_warp.mdp.rewards import RewardCfg
+from myodex_warp.mdp.terminations import TerminationCfg
+from myodex_warp.sim.physics import PhysicsCfg
+
+
+@dataclass
+class EnvCfg:
+  """A batch of MyoDM worlds."""
+
+  tasks: tuple[str, ...] = ("pretrain14",)
+  """Task names, MyoSuite ids or split names; the worlds are shared among them."""
+  task_weights: tuple[float, ...] = ()
+  """Relative share of worlds per task (empty: equal shares)."""
+  num_envs: int = 64
+  """Number of worlds."""
+  episode_length: int = 75
+  """Control steps per episode (1.5 s at 0.02 s)."""
+  device: str = "cpu"
+  """`cpu`, `cuda` or `cuda:N`."""
+  seed: int = 0
+  cache_dir: str | None = None
+  """Asset cache directory (default: $MYODEX_WARP_CACHE or ~/.cache/myodex-warp)."""
+  physics: PhysicsCfg = field(default_factory=PhysicsCfg)
+  observations: ObservationCfg = field(default_factory=ObservationCfg)
+  rewards: RewardCfg = field(default_factory=RewardCfg)
+  terminations: TerminationCfg = field(default_factory=TerminationCfg)
+
+
+def env_cfg(**overrides) -> EnvCfg:
+  """A fresh EnvCfg with the given top-level fields replaced."""
+  return EnvCfg(**overrides)

@@ -1,0 +1,187 @@
+"""The batched MyoDM environment: N worlds, any mix of tasks, one physics backend, task logic in torch.
+
+One `step(actions)`:
+
+1. maps the (nworld, 45) actions to controls: clipped to [-1, 1]; the 39 muscles get 1/(1 + exp(-5 (a − 0.5)))
+   and the 6 arm actuators the raw value, which MuJoCo clamps to their ctrlrange (MyoSuite's BaseV0.step);
+2. runs 10 physics steps (one CUDA graph on the GPU) and refreshes the kinematics;
+3. computes the step context, termination, time-out, reward terms and metrics of the new state; worlds whose
+   state became non-finite terminate, are counted, and get zero for every reward term but the termination;
+4. resets the finished worlds to their own task's pre-grasp with their reference clock at zero;
+5. returns the observations of the new (or reset) states.
+
+All of it is batched torch on zero-copy views of the physics state: no per-world Python and no host
+synchronisation inside a step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from myodex_warp.envs.config import EnvCfg
+from myodex_warp.errors import MyoDexError
+from myodex_warp.mdp import observations as obs_lib
+from myodex_warp.mdp.context import StepContext, TaskTable, step_context
+from myodex_warp.mdp.metrics import EpisodeMetrics
+from myodex_warp.mdp.rewards import compute_rewards
+from myodex_warp.mdp.terminations import object_lost
+from myodex_warp.sim import mixed as mixed_lib
+from myodex_warp.sim.physics import check_device, make_physics, resolve_backend
+from myodex_warp.sim.scene import TaskScene, load_task
+from myodex_warp.tasks import registry
+
+NU = 45
+
+
+def assign_worlds(ntask: int, num_envs: int, weights: tuple[float, ...] = ()) -> np.ndarray:
+  """The task index (num_envs,) of each world: shares by `weights` (largest remainder), tasks interleaved.
+
+  Interleaving keeps every contiguous chunk of worlds a mix of tasks, which balances the threads of the
+  MuJoCo C backend.
+  """
+  if weights and len(weights) != ntask:
+    raise MyoDexError(f"task_weights has {len(weights)} values for {ntask} tasks; give one weight per task or none")
+  w = np.asarray(weights if weights else [1.0] * ntask, dtype=np.float64)
+  if np.any(w <= 0) or not np.all(np.isfinite(w)):
+    raise MyoDexError(f"task_weights must be positive, got {list(weights)}")
+  if num_envs < ntask:
+    raise MyoDexError(f"num_envs {num_envs} is smaller than the number of tasks ({ntask}); every task needs a world")
+  share = w / w.sum() * (num_envs - ntask)
+  counts = 1 + np.floor(share).astype(int)
+  counts[np.argsort(-(share - np.floor(share)), kind="stable")[: num_envs - counts.sum()]] += 1
+  position = np.concatenate([(np.arange(c) + 0.5) / c for c in counts])
+  return np.repeat(np.arange(ntask), counts)[np.argsort(position, kind="stable")]
+
+
+@dataclass
+class StepResult:
+  """What `MyoDexEnv.step` returns; every tensor has nworld rows."""
+
+  obs: dict[str, torch.Tensor]
+  """Observation groups: `policy` (nworld, dim) and `critic` (nworld, dim')."""
+  reward: torch.Tensor
+  terms: dict[str, torch.Tensor]
+  """Each weighted reward term (nworld,)."""
+  terminated: torch.Tensor
+  time_out: torch.Tensor
+  pos_err: torch.Tensor
+  """Object position error (nworld,) of the state the reward was computed on."""
+
+
+class MyoDexEnv:
+  """N MyoDM worlds holding any mix of tasks (see the module docstring for one step)."""
+
+  def __init__(self, cfg: EnvCfg):
+    self.cfg = cfg
+    self.device = check_device(cfg.device)
+    self.backend = resolve_backend(cfg.physics.backend, self.device)
+    self.scenes: list[TaskScene] = [load_task(t, cfg.cache_dir) for t in registry.resolve(cfg.tasks)]
+    self.task_names = tuple(s.name for s in self.scenes)
+    self.num_envs = cfg.num_envs
+    self.world_task_np = assign_worlds(len(self.scenes), cfg.num_envs, tuple(cfg.task_weights))
+    objects = registry.objects(s.task for s in self.scenes)
+    world_object = np.array([objects.index(self.scenes[t].task.object) for t in self.world_task_np])
+    self.mixed = mixed_lib.build_mixed(objects, world_object, cfg.cache_dir)
+    physics_device = self.device if self.backend == "warp" else "cpu"
+    self.physics = make_physics(self.mixed, physics_device, cfg.physics)
+    self.model = self.mixed.model
+    self.object_body = self.mixed.object_body
+    self.wrist_body = self.model.body("lunate").id
+    muscle = self.model.actuator_dyntype == 2  # mjDYN_MUSCLE
+    self._muscle = torch.tensor(muscle, device=self.device)
+    vocabulary = tuple(t.name for t in registry.split(cfg.observations.vocabulary))
+    missing = [n for n in self.task_names if n not in vocabulary]
+    if missing:
+      raise MyoDexError(f"tasks {missing} are not in the observation vocabulary {cfg.observations.vocabulary!r}; use all90")
+    self.vocab_size = len(vocabulary)
+    self.table = TaskTable.build(self.scenes, vocabulary, self.device)
+    self.world_task = torch.tensor(self.world_task_np, device=self.device)
+    self.step_count = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+    self.metrics = EpisodeMetrics(self.num_envs, len(self.scenes), cfg.episode_length, self.device)
+    self.nonfinite_total = torch.zeros((), device=self.device)
+    self._generator = torch.Generator(device=self.device)
+    self._generator.manual_seed(cfg.seed)
+    self._zero_qvel = torch.zeros(self.num_envs, self.model.nv, device=self.device)
+    self.reset()
+
+  # Observations ---------------------------------------------------------------------------------------------
+
+  def _context(self) -> StepContext:
+    p = self.physics
+    return step_context(
+      self.table,
+      self.world_task,
+      self.step_count,
+      self._on_device(p.qpos),
+      self._on_device(p.qvel),
+      self._on_device(p.act),
+      self._on_device(p.xipos),
+      self._on_device(p.ximat),
+      self.object_body,
+      self.wrist_body,
+    )
+
+  def _on_device(self, x: torch.Tensor) -> torch.Tensor:
+    return x.to(self.device, non_blocking=True)
+
+  def _observe(self, ctx: StepContext) -> dict[str, torch.Tensor]:
+    cfg = self.cfg.observations
+    obj_pos = ctx.obj_pos
+    if cfg.noise_mm > 0.0:
+      noise = torch.randn(obj_pos.shape, generator=self._generator, device=self.device)
+      obj_pos = obj_pos + noise * (cfg.noise_mm / 1000.0)
+    o = obs_lib.ObsInput(ctx=ctx, obj_pos=obj_pos, cfg=cfg, vocab_size=self.vocab_size)
+    policy = obs_lib.compute(cfg.policy, o)
+    critic = torch.cat((policy, obs_lib.compute(cfg.critic_extra, o)), -1) if cfg.critic_extra else policy
+    return {"policy": torch.nan_to_num(policy), "critic": torch.nan_to_num(critic)}
+
+  # Stepping -------------------------------------------------------------------------------------------------
+
+  def actions_to_ctrl(self, actions: torch.Tensor) -> torch.Tensor:
+    """(nworld, 45) actions in [-1, 1] to controls: a sigmoid for the muscles, the raw value for the arm."""
+    a = actions.clamp(-1.0, 1.0)
+    return torch.where(self._muscle, torch.sigmoid(5.0 * (a - 0.5)), a)
+
+  def reset(self) -> dict[str, torch.Tensor]:
+    """Resets every world to its task's pre-grasp and returns the observations."""
+    self._reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+    self.obs = self._observe(self._context())
+    return self.obs
+
+  def _reset_worlds(self, mask: torch.Tensor) -> None:
+    qpos = self.table.qpos_init[self.world_task]
+    self.physics.set_state(mask.to(self.physics.qpos.device), qpos.to(self.physics.qpos.device), self._zero_qvel.to(self.physics.qpos.device))
+    self.step_count = torch.where(mask, torch.zeros_like(self.step_count), self.step_count)
+
+  def step(self, actions: torch.Tensor) -> StepResult:
+    if actions.shape != (self.num_envs, NU):
+      raise MyoDexError(f"actions have shape {tuple(actions.shape)}, expected ({self.num_envs}, {NU})")
+    self.physics.ctrl.copy_(self.actions_to_ctrl(actions.to(self.device)).to(self.physics.ctrl.device))
+    self.physics.step()
+    self.step_count += 1
+    ctx = self._context()
+    finite = torch.isfinite(ctx.qpos).all(-1) & torch.isfinite(ctx.qvel).all(-1) & torch.isfinite(ctx.act).all(-1)
+    terminated = object_lost(self.cfg.terminations, ctx) | ~finite
+    time_out = (self.step_count >= self.cfg.episode_length) & ~terminated
+    reward, terms = compute_rewards(self.cfg.rewards, ctx, terminated)
+    # A world whose physics blew up has NaN in every term; it keeps only its termination penalty.
+    terms = {k: torch.where(finite, v, torch.zeros_like(v)) if k != "termination" else v for k, v in terms.items()}
+    reward = torch.where(finite, reward, terms.get("termination", torch.zeros_like(reward)))
+    self.metrics.accumulate(ctx, finite)
+    done = terminated | time_out
+    self.metrics.finish(done, self.world_task, ~finite)
+    self.nonfinite_total += (~finite).sum()
+    self._reset_worlds(done)
+    self.obs = self._observe(self._context())
+    return StepResult(obs=self.obs, reward=reward, terms=terms, terminated=terminated, time_out=time_out, pos_err=torch.nan_to_num(ctx.pos_err, nan=float("inf")))
+
+  def pop_metrics(self) -> dict[str, dict[str, float]]:
+    """Per-task means of the episodes finished since the last call (synchronises with the device)."""
+    return self.metrics.pop(self.task_names)
+
+  @property
+  def obs_dims(self) -> dict[str, int]:
+    return {k: int(v.shape[-1]) for k, v in self.obs.items()}

@@ -1,0 +1,149 @@
+"""Per-task tables on the device and the per-step quantities every task term reads.
+
+`TaskTable` holds the references of the batch's tasks padded to a common length, so a world's target is one
+gather: task `task_of_world[w]`, frame `min(step[w], nframe[task] - 1)` (the last frame is held after the end).
+`StepContext` is computed once per control step from the physics state and the table; observation, reward,
+termination and metric terms are pure functions of it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from myodex_warp.mdp import math as mdp_math
+from myodex_warp.sim.scene import NARM, TaskScene
+from myodex_warp.tasks.reference import NROBOT
+
+CONTROL_DT = 0.02
+"""Seconds per control step (10 physics steps of 2 ms), the spacing of the reference frames."""
+
+
+@dataclass
+class TaskTable:
+  """References and constants of T tasks, on one device.
+
+  Attributes:
+    names: the T task names.
+    robot: (T, F, 29) target qpos[:29], padded by repeating the last frame.
+    object: (T, F, 7) target object position and quaternion.
+    nframe: (T,) frames of each reference.
+    qpos_init: (T, nq) pre-grasp qpos.
+    lift_z: (T,) lift-bonus height.
+    vocab_index: (T,) each task's index in the one-hot vocabulary.
+  """
+
+  names: tuple[str, ...]
+  robot: torch.Tensor
+  object: torch.Tensor
+  nframe: torch.Tensor
+  qpos_init: torch.Tensor
+  lift_z: torch.Tensor
+  vocab_index: torch.Tensor
+
+  @staticmethod
+  def build(scenes: list[TaskScene], vocabulary: tuple[str, ...], device: str) -> TaskTable:
+    nframe_max = max(s.reference.nframe for s in scenes)
+
+    def padded(arrays: list[np.ndarray]) -> torch.Tensor:
+      out = np.stack([np.concatenate([a, np.repeat(a[-1:], nframe_max - len(a), axis=0)]) for a in arrays])
+      return torch.tensor(out, dtype=torch.float32, device=device)
+
+    return TaskTable(
+      names=tuple(s.name for s in scenes),
+      robot=padded([s.reference.robot for s in scenes]),
+      object=padded([s.reference.object for s in scenes]),
+      nframe=torch.tensor([s.reference.nframe for s in scenes], device=device),
+      qpos_init=torch.tensor(np.stack([s.qpos_init for s in scenes]), dtype=torch.float32, device=device),
+      lift_z=torch.tensor([s.lift_z for s in scenes], dtype=torch.float32, device=device),
+      vocab_index=torch.tensor([vocabulary.index(s.name) for s in scenes], device=device),
+    )
+
+  def frame(self, task: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+    """The reference frame (nworld,) of each world at control step `step`, holding the last frame."""
+    return torch.minimum(step, self.nframe[task] - 1)
+
+
+@dataclass
+class StepContext:
+  """What the task terms read at one control step; every tensor has nworld rows.
+
+  Attributes:
+    qpos: (nworld, nq); qvel: (nworld, nv); act: (nworld, na).
+    step: (nworld,) control steps since the world's reset (its reference clock).
+    task: (nworld,) index into the TaskTable.
+    obj_pos: (nworld, 3) object COM (xipos of the object body); obj_quat: (nworld, 4) its inertial frame.
+    wrist_pos: (nworld, 3) COM of the lunate, MyoSuite's wrist.
+    target_pos, target_quat: (nworld, 3), (nworld, 4) the reference object pose at this step.
+    target_robot: (nworld, 29) the reference qpos[:29] at this step.
+    pos_err: (nworld,) ‖obj_pos − target_pos‖; rot_err: (nworld,) MyoSuite's rotation distance (rad).
+    hand_obj_dist: (nworld,) ‖obj_pos − wrist_pos‖.
+    lift_z: (nworld,) the world's lift-bonus height.
+  """
+
+  qpos: torch.Tensor
+  qvel: torch.Tensor
+  act: torch.Tensor
+  step: torch.Tensor
+  task: torch.Tensor
+  obj_pos: torch.Tensor
+  obj_quat: torch.Tensor
+  wrist_pos: torch.Tensor
+  target_pos: torch.Tensor
+  target_quat: torch.Tensor
+  target_robot: torch.Tensor
+  pos_err: torch.Tensor
+  rot_err: torch.Tensor
+  hand_obj_dist: torch.Tensor
+  lift_z: torch.Tensor
+  table: TaskTable
+
+
+def step_context(
+  table: TaskTable,
+  task: torch.Tensor,
+  step: torch.Tensor,
+  qpos: torch.Tensor,
+  qvel: torch.Tensor,
+  act: torch.Tensor,
+  xipos: torch.Tensor,
+  ximat: torch.Tensor,
+  object_body: int,
+  wrist_body: int,
+) -> StepContext:
+  """Gathers the targets and computes the errors of one control step.
+
+  Args:
+    xipos: (nworld, nbody, 3) and ximat: (nworld, nbody, 3, 3), the kinematics of `qpos`.
+  """
+  frame = table.frame(task, step)
+  target = table.object[task, frame]
+  obj_pos = xipos[:, object_body].float()
+  obj_quat = mdp_math.mat_to_quat(ximat[:, object_body].float().reshape(-1, 3, 3))
+  wrist_pos = xipos[:, wrist_body].float()
+  return StepContext(
+    qpos=qpos.float(),
+    qvel=qvel.float(),
+    act=act.float(),
+    step=step,
+    task=task,
+    obj_pos=obj_pos,
+    obj_quat=obj_quat,
+    wrist_pos=wrist_pos,
+    target_pos=target[:, :3],
+    target_quat=target[:, 3:],
+    target_robot=table.robot[task, frame],
+    pos_err=torch.linalg.vector_norm(obj_pos - target[:, :3], dim=-1),
+    rot_err=mdp_math.rotation_angle(obj_quat, target[:, 3:]),
+    hand_obj_dist=torch.linalg.vector_norm(obj_pos - wrist_pos, dim=-1),
+    lift_z=table.lift_z[task],
+    table=table,
+  )
+
+
+ARM = slice(0, NARM)
+ROBOT = slice(0, NROBOT)
+OBJECT_SLIDES = slice(NROBOT, NROBOT + 3)
+OBJECT_HINGES = slice(NROBOT + 3, NROBOT + 6)

@@ -1,0 +1,91 @@
+"""Reward terms: pure functions of a StepContext, each (nworld,). Weights live only in `RewardCfg`.
+
+With the default weights the sum is MyoSuite 2.12.2's TrackEnv reward:
+
+  exp(-50 (‖Δp‖ + 0.1 θ/π)) + exp(-40 ‖p_obj − p_lunate‖) + 1·lifted − 2·terminated
+
+Penalties return positive values and carry negative weights.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+
+from myodex_warp.mdp.context import ROBOT, StepContext
+
+
+def object_tracking(ctx: StepContext, pos_scale: float = 50.0, rot_weight: float = 0.1) -> torch.Tensor:
+  """exp(-pos_scale (‖Δp‖ + rot_weight θ/π)): the object follows its reference pose."""
+  return torch.exp(-pos_scale * (ctx.pos_err + rot_weight * ctx.rot_err / math.pi))
+
+
+def hand_object_proximity(ctx: StepContext, scale: float = 40.0) -> torch.Tensor:
+  """exp(-scale ‖p_obj − p_lunate‖): the hand stays at the object (MyoSuite's pre-grasp term)."""
+  return torch.exp(-scale * ctx.hand_obj_dist)
+
+
+def lift_bonus(ctx: StepContext) -> torch.Tensor:
+  """1 when the target and the object are both at least 2 cm above the object's resting height."""
+  return ((ctx.target_pos[:, 2] >= ctx.lift_z) & (ctx.obj_pos[:, 2] >= ctx.lift_z)).float()
+
+
+def hand_pose_tracking(ctx: StepContext, scale: float = 5.0) -> torch.Tensor:
+  """exp(-scale ‖qpos[:29] − reference‖²): the hand follows the reference posture (weight 0 in MyoSuite)."""
+  return torch.exp(-scale * (ctx.qpos[:, ROBOT] - ctx.target_robot).square().sum(-1))
+
+
+def muscle_effort(ctx: StepContext) -> torch.Tensor:
+  """‖act‖₂: the paper's muscle-effort penalty (eq. 1, λ3 unpublished)."""
+  return torch.linalg.vector_norm(ctx.act, dim=-1)
+
+
+def termination(ctx: StepContext, terminated: torch.Tensor) -> torch.Tensor:
+  """1 where the episode terminated this step (object lost)."""
+  return terminated.float()
+
+
+TERMS: dict[str, Callable[..., torch.Tensor]] = {
+  "object_tracking": object_tracking,
+  "hand_object_proximity": hand_object_proximity,
+  "lift_bonus": lift_bonus,
+  "hand_pose_tracking": hand_pose_tracking,
+  "muscle_effort": muscle_effort,
+  "termination": termination,
+}
+
+
+def _myosuite_weights() -> dict[str, float]:
+  return {
+    "object_tracking": 1.0,
+    "hand_object_proximity": 1.0,
+    "lift_bonus": 1.0,
+    "hand_pose_tracking": 0.0,
+    "muscle_effort": 0.0,
+    "termination": -2.0,
+  }
+
+
+@dataclass
+class RewardCfg:
+  """Weights of the reward terms; a term of weight 0 is not computed."""
+
+  weights: dict[str, float] = field(default_factory=_myosuite_weights)
+
+
+def compute_rewards(cfg: RewardCfg, ctx: StepContext, terminated: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+  """The weighted sum (nworld,) and each weighted term (nworld,) by name."""
+  unknown = set(cfg.weights) - set(TERMS)
+  if unknown:
+    raise KeyError(f"unknown reward terms {sorted(unknown)}; accepted: {sorted(TERMS)}")
+  terms = {}
+  for name, weight in cfg.weights.items():
+    if weight == 0.0:
+      continue
+    value = TERMS[name](ctx, terminated) if name == "termination" else TERMS[name](ctx)
+    terms[name] = weight * value
+  total = torch.stack(list(terms.values())).sum(0) if terms else torch.zeros_like(ctx.pos_err)
+  return total, terms
