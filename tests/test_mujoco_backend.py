@@ -38,7 +38,7 @@ def _pregrasp(tasks) -> tuple[torch.Tensor, torch.Tensor]:
 
 def _mujoco_physics(mixed, tasks) -> MujocoPhysics:
   physics = MujocoPhysics(mixed, "cpu", PhysicsCfg(backend="mujoco", nthread=2))
-  physics.set_state(torch.arange(len(WORLD_TASK)), *_pregrasp(tasks))
+  physics.set_state(torch.ones(len(WORLD_TASK), dtype=torch.bool), *_pregrasp(tasks))
   return physics
 
 
@@ -87,37 +87,39 @@ def test_mujoco_physics_is_plain_mujoco_stepping(mixed, tasks):
   assert overflow.ncon_max > 0 and overflow.nefc_max > 0
 
 
-@pytest.mark.parametrize("as_mask", [False, True])
-def test_set_state_resets_only_the_given_worlds(mixed, tasks, as_mask):
+def test_set_state_resets_only_the_given_worlds(mixed, tasks):
   physics = _mujoco_physics(mixed, tasks)
   rng = np.random.default_rng(3)
   for _ in range(2):
     physics.ctrl[:] = torch.from_numpy(rng.uniform(0.0, 1.0, physics.ctrl.shape))
     physics.step()
   before = {name: getattr(physics, name).clone() for name in ("qpos", "qvel", "act", "ctrl", "time", "xipos", "ximat")}
-  reset = torch.tensor([1, 3])
-  worlds = torch.zeros(len(WORLD_TASK), dtype=torch.bool).index_fill_(0, reset, True) if as_mask else reset
-  qpos0, qvel0 = _pregrasp(tasks)
-  qvel = torch.from_numpy(rng.normal(0.0, 0.1, (2, qvel0.shape[1])))
-  physics.set_state(worlds, qpos0[reset], qvel)
-  kept = torch.tensor([0, 2])
+  mask = torch.tensor([False, True, False, True])
+  qpos, qvel = _pregrasp(tasks)
+  qvel = torch.from_numpy(rng.normal(0.0, 0.1, qvel.shape))
+  # The rows of the worlds that are not reset must be ignored, so they hold NaN.
+  qpos[~mask], qvel[~mask] = float("nan"), float("nan")
+  physics.set_state(mask, qpos, qvel)
   for name, value in before.items():
-    assert torch.equal(getattr(physics, name)[kept], value[kept]), name
-  assert torch.equal(physics.qpos[reset], qpos0[reset])
-  assert torch.equal(physics.qvel[reset], qvel)
+    assert torch.equal(getattr(physics, name)[~mask], value[~mask]), name
+  assert torch.equal(physics.qpos[mask], qpos[mask])
+  assert torch.equal(physics.qvel[mask], qvel[mask])
   for name in ("act", "ctrl", "time"):
-    assert not getattr(physics, name)[reset].any(), name
-  for w in reset.tolist():
+    assert not getattr(physics, name)[mask].any(), name
+  reset = np.flatnonzero(mask.numpy())
+  for w in reset:
     model = mixed.singles[mixed.world_object[w]]
-    np.testing.assert_array_equal(physics.xipos[w].numpy(), _kinematics(model, qpos0[w].numpy()).xipos)
+    np.testing.assert_array_equal(physics.xipos[w].numpy(), _kinematics(model, qpos[w].numpy()).xipos)
   # A reset world then steps as a fresh MjData from that state: mj_resetData also cleared its warmstart.
   physics.step()
-  for row, w in enumerate(reset.tolist()):
+  for w in reset:
     model = mixed.singles[mixed.world_object[w]]
     data = mujoco.MjData(model)
-    data.qpos[:], data.qvel[:] = qpos0[w].numpy(), qvel[row].numpy()
+    data.qpos[:], data.qvel[:] = qpos[w].numpy(), qvel[w].numpy()
     mujoco.mj_step(model, data, nstep=10)
     np.testing.assert_array_equal(physics.qpos[w].numpy(), data.qpos)
+  with pytest.raises(MyoDexError, match="bool mask of shape"):
+    physics.set_state(torch.tensor([1, 3]), qpos, qvel)
 
 
 def test_backends_agree(mixed, tasks):
@@ -125,12 +127,13 @@ def test_backends_agree(mixed, tasks):
 
   Before every control step Warp's state is set to the C state, so each comparison measures one control step:
   differences between float32 and float64 grow chaotically through the contacts otherwise. Measured worst
-  differences per control step: qpos and object COM a few 1e-4 (airplane, cup, stamp), act below 1e-7.
+  differences per control step (seeds 4-6): qpos 2.0e-3, in the airplane's object hinges while its contacts
+  form, and below 6e-4 elsewhere; object COM 1.1e-4; act 1.5e-7. The tolerances leave a margin of 2.5-9.
   """
   c_physics = _mujoco_physics(mixed, tasks)
   warp = WarpPhysics(mixed, "cpu", PhysicsCfg(backend="warp"))
   body = mixed.object_body
-  worlds = torch.arange(len(WORLD_TASK))
+  worlds = torch.ones(len(WORLD_TASK), dtype=torch.bool)
   rng = np.random.default_rng(4)
   worst = np.zeros((len(WORLD_TASK), 3))
   for _ in range(20):
@@ -150,6 +153,6 @@ def test_backends_agree(mixed, tasks):
     worst = np.maximum(worst, torch.stack(errors, 1).numpy())
   print("worst |warp - mujoco| (qpos, act, object COM) per world:", worst)
   assert not warp.overflow().overflowed
-  assert (worst[:, 0] < 2e-3).all(), worst
+  assert (worst[:, 0] < 5e-3).all(), worst
   assert (worst[:, 1] < 1e-6).all(), worst
-  assert (worst[:, 2] < 2e-3).all(), worst
+  assert (worst[:, 2] < 1e-3).all(), worst

@@ -67,8 +67,8 @@ class StepResult:
   """Each weighted reward term (nworld,)."""
   terminated: torch.Tensor
   time_out: torch.Tensor
-  pos_err: torch.Tensor
-  """Object position error (nworld,) of the state the reward was computed on."""
+  ctx: StepContext
+  """The state the reward was computed on, before finished worlds were reset."""
 
 
 class MyoDexEnv:
@@ -176,7 +176,7 @@ class MyoDexEnv:
     self.nonfinite_total += (~finite).sum()
     self._reset_worlds(done)
     self.obs = self._observe(self._context())
-    return StepResult(obs=self.obs, reward=reward, terms=terms, terminated=terminated, time_out=time_out, pos_err=torch.nan_to_num(ctx.pos_err, nan=float("inf")))
+    return StepResult(obs=self.obs, reward=reward, terms=terms, terminated=terminated, time_out=time_out, ctx=ctx)
 
   def pop_metrics(self) -> dict[str, dict[str, float]]:
     """Per-task means of the episodes finished since the last call (synchronises with the device)."""

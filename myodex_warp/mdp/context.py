@@ -123,10 +123,11 @@ def step_context(
   obj_pos = xipos[:, object_body].float()
   obj_quat = mdp_math.mat_to_quat(ximat[:, object_body].float().reshape(-1, 3, 3))
   wrist_pos = xipos[:, wrist_body].float()
+  # Copies, not views: the physics state is overwritten when finished worlds reset.
   return StepContext(
-    qpos=qpos.float(),
-    qvel=qvel.float(),
-    act=act.float(),
+    qpos=qpos.to(torch.float32, copy=True),
+    qvel=qvel.to(torch.float32, copy=True),
+    act=act.to(torch.float32, copy=True),
     step=step,
     task=task,
     obj_pos=obj_pos,

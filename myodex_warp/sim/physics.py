@@ -218,10 +218,13 @@ class MujocoPhysics:
   """MuJoCo C on every CPU core over the worlds of a mixed model; see the module docstring for the tensors.
 
   World w steps `mixed.singles[mixed.world_object[w]]`, the exact model of its task, whose body ids are those
-  of the mixed model. A thread pool steps chunks of worlds with `mj_step(m, d, nstep)` on persistent MjData,
-  which releases the GIL. On 2 cores this was a few percent faster than `mujoco.rollout.Rollout` (1,940
-  against 1,800 control steps/s at 64 worlds), and it keeps each world's solver warmstart and the actuator
-  forces of the last physics step, which a rollout from states would lose.
+  of the mixed model. A thread pool steps one chunk of worlds a thread with `mj_step(m, d, nstep)` on
+  persistent MjData; the bindings release the GIL there, so 2 threads ran 1.9 times as fast as one. Measured
+  on 2 cores at 16 and 64 worlds, this matched `mujoco.rollout.Rollout` within the noise (1,500-1,900
+  control steps/s each, rollout without the final kinematics), and it was kept because a rollout restarts
+  from states each call: it loses the solver warmstart, so it would not equal plain `mj_step`, and it keeps
+  neither the actuator forces of the last physics step nor the kinematics, which would cost a pass more.
+  One chunk a thread was as fast as a task a world.
   """
 
   def __init__(self, mixed: MixedModel, device: str, cfg: PhysicsCfg):
@@ -235,6 +238,10 @@ class MujocoPhysics:
     if cfg.ccd_iterations is not None:
       for model in models:
         model.opt.ccd_iterations = cfg.ccd_iterations
+    # MuJoCo C resets a world whose qpos, qvel or qacc turns non-finite to qpos0 and steps on, which would hide
+    # the blow-up from the env's non-finite check; MuJoCo Warp has no auto-reset, so both backends now keep NaN.
+    for model in models:
+      model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
     self._models = [models[o] for o in mixed.world_object]
     self._datas = [mujoco.MjData(m) for m in self._models]
     first = self._datas[0]
@@ -254,11 +261,15 @@ class MujocoPhysics:
     # Per world, the (mirror row, MjData array) pairs to copy, built once so a step only calls np.copyto.
     self._inputs = [tuple((self._arrays[n][w], getattr(d, n)) for n in _STATE_FIELDS) for w, d in enumerate(self._datas)]
     self._outputs = [
-      tuple((self._arrays[n][w], getattr(d, n).reshape(self._arrays[n][w].shape)) for n in _OUTPUT_FIELDS) for w, d in enumerate(self._datas)
+      tuple((self._arrays[n][w], getattr(d, n).reshape(self._arrays[n][w].shape)) for n in _OUTPUT_FIELDS)
+      for w, d in enumerate(self._datas)
     ]
+    if cfg.nthread is not None and cfg.nthread < 1:
+      raise MyoDexError(f"--physics.nthread must be at least 1 or unset (every CPU core), got {cfg.nthread}")
     nthread = min(cfg.nthread or os.cpu_count() or 1, self.nworld)
     self._chunks = np.array_split(np.arange(self.nworld), nthread)
     self._pool = ThreadPoolExecutor(nthread, thread_name_prefix="mujoco-physics")
+    # Every world starts at its model's qpos0 with zero velocity, as MuJoCo Warp's make_data does.
     for w in range(self.nworld):
       self._store(w)
     self.forward()
@@ -295,15 +306,20 @@ class MujocoPhysics:
   def step(self) -> None:
     self._run(self._step_world, self._chunks)
 
-  def set_state(self, worlds: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
-    """Resets `worlds` (a bool mask (nworld,) or indices) to qpos, qvel with zero act and ctrl."""
-    self.qpos[worlds] = qpos.to(self.qpos.dtype)
-    self.qvel[worlds] = qvel.to(self.qvel.dtype)
-    self.act[worlds] = 0.0
-    self.ctrl[worlds] = 0.0
-    self.time[worlds] = 0.0
+  def set_state(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+    """Resets the worlds of `mask` (nworld,) to rows of qpos (nworld, nq) and qvel (nworld, nv).
+
+    As `mj_resetData` followed by setting qpos and qvel: act, ctrl, time and the solver warmstart are zeroed.
+    """
+    if mask.dtype != torch.bool or tuple(mask.shape) != (self.nworld,):
+      raise MyoDexError(f"set_state takes a bool mask of shape ({self.nworld},), got {mask.dtype} of shape {tuple(mask.shape)}")
+    self.qpos[mask] = qpos[mask].to(self.qpos.dtype)
+    self.qvel[mask] = qvel[mask].to(self.qvel.dtype)
+    self.act[mask] = 0.0
+    self.ctrl[mask] = 0.0
+    self.time[mask] = 0.0
     # mj_resetData also clears what the mirrors do not hold: the solver warmstart and the warning counters.
-    selected = torch.arange(self.nworld)[worlds].numpy()
+    selected = np.flatnonzero(mask.numpy())
     for w in selected:
       mujoco.mj_resetData(self._models[w], self._datas[w])
     self._run(self._kinematics_world, np.array_split(selected, len(self._chunks)))
@@ -324,7 +340,10 @@ class MujocoPhysics:
       for w in full:
         self._datas[w].warning[warning].number = 0
       if full:
-        out.messages.append(f"MuJoCo C's arena filled in {len(full)} worlds (first {full[0]}) and dropped {what}: results are wrong")
+        out.messages.append(
+          f"MuJoCo C's arena filled in {len(full)} worlds (first {full[0]}) and dropped {what}: results are wrong; "
+          "raise the scene's <size memory=...>"
+        )
     for message in out.messages:
       warnings.warn(message, stacklevel=2)
     return out

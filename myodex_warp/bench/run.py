@@ -1,0 +1,158 @@
+"""`myodex bench`: throughput of raw physics, of the environment and of the MuJoCo C baseline, side by side.
+
+Every figure of one run comes from the same machine and the same models, so ratios between rows are
+meaningful; absolute numbers name the device they ran on. For each batch size and task set it measures
+
+  raw_warp      mujoco_warp.step on the env's own mixed model (10 steps per control step, graph-captured on CUDA)
+  env           MyoDexEnv.step control steps/s with random actions, on each requested physics backend
+  rollout       MuJoCo C `mujoco.rollout` on all CPU cores, the same scenes and the same control rate
+  memory        peak GPU memory per world (CUDA only)
+
+and prints a table and writes JSON. Physics steps/s are control steps/s times 10.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from myodex_warp.envs.config import EnvCfg
+from myodex_warp.envs.myodex_env import NU, MyoDexEnv
+from myodex_warp.errors import MyoDexError
+from myodex_warp.sim.physics import PhysicsCfg, check_device
+
+
+@dataclass
+class BenchArgs:
+  """Measure physics, environment and baseline throughput."""
+
+  device: str = "cpu"
+  sizes: tuple[int, ...] = ()
+  """Worlds per batch (default: 8, 32 on cpu; 1024, 4096, 8192, 16384 on cuda)."""
+  task_sets: tuple[str, ...] = ("pretrain14", "airplane-fly1")
+  """Each entry is one batch: a split or a task list (comma-separated)."""
+  backends: tuple[str, ...] = ()
+  """Env physics backends to time (default: mujoco and warp on cpu, warp on cuda)."""
+  steps: int = 20
+  """Timed control steps per measurement (after warm-up)."""
+  warmup: int = 3
+  rollout_baseline: bool = True
+  out: str = "bench.json"
+  nconmax: int = 160
+  njmax: int = 600
+
+
+def _timed(fn, steps: int, sync) -> float:
+  sync()
+  start = time.perf_counter()
+  for _ in range(steps):
+    fn()
+  sync()
+  return time.perf_counter() - start
+
+
+def _sync(device: str):
+  return torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+
+
+def bench_env(tasks: str, nworld: int, device: str, backend: str, args: BenchArgs) -> dict:
+  """Env control steps/s, and raw MuJoCo Warp steps/s of the same model when the backend is warp."""
+  physics = PhysicsCfg(backend=backend, nconmax=args.nconmax, njmax=args.njmax)
+  env = MyoDexEnv(EnvCfg(tasks=(tasks,), num_envs=nworld, device=device, physics=physics))
+  actions = torch.rand(args.warmup + args.steps, nworld, NU, device=device) * 2 - 1
+  sync = _sync(device)
+  for k in range(args.warmup):
+    env.step(actions[k])
+  it = iter(actions[args.warmup :])
+  seconds = _timed(lambda: env.step(next(it)), args.steps, sync)
+  row = {"tasks": tasks, "nworld": nworld, "backend": backend, "env_steps_per_s": nworld * args.steps / seconds}
+  if backend == "warp":
+    p = env.physics
+    seconds = _timed(p.step, args.steps, sync)
+    row["raw_steps_per_s"] = nworld * args.steps / seconds
+    row["env_over_raw"] = row["env_steps_per_s"] / row["raw_steps_per_s"]
+    overflow = p.overflow()
+    row["overflow"] = overflow.messages
+    row["ncon_max_total"] = overflow.ncon_max
+    row["nefc_max"] = overflow.nefc_max
+  if device.startswith("cuda"):
+    row["peak_memory_per_world_mb"] = torch.cuda.max_memory_allocated() / nworld / 2**20
+  return row
+
+
+def bench_rollout(tasks: str, nworld: int, args: BenchArgs) -> dict:
+  """MuJoCo C `mujoco.rollout` on all cores from the pre-grasp with random controls at the control rate."""
+  import mujoco
+  from mujoco import rollout
+
+  from myodex_warp.envs.myodex_env import assign_worlds
+  from myodex_warp.sim.scene import load_task
+  from myodex_warp.tasks import registry
+
+  scenes = [load_task(t) for t in registry.resolve(tasks)]
+  world_task = assign_worlds(len(scenes), nworld)
+  models = [scenes[t].model for t in world_task]
+  nthread = os.cpu_count() or 1
+  data = [mujoco.MjData(models[0]) for _ in range(nthread)]
+  spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+  state = np.zeros((nworld, mujoco.mj_stateSize(models[0], spec)))
+  for w, t in enumerate(world_task):
+    d = mujoco.MjData(models[w])
+    d.qpos[:] = scenes[t].qpos_init
+    mujoco.mj_getState(models[w], d, state[w], spec)
+  rng = np.random.default_rng(0)
+  nstep = 10 * args.steps
+  control = np.repeat(rng.uniform(0, 1, (nworld, args.steps, models[0].nu)), 10, axis=1)
+  with rollout.Rollout(nthread=nthread) as r:
+    r.rollout(models, data, state, control[:, :10], nstep=10)
+    start = time.perf_counter()
+    r.rollout(models, data, state, control, nstep=nstep)
+    seconds = time.perf_counter() - start
+  return {"tasks": tasks, "nworld": nworld, "backend": "rollout", "nthread": nthread, "env_steps_per_s": nworld * args.steps / seconds}
+
+
+def machine_info(device: str) -> dict:
+  import mujoco
+  import warp as wp
+
+  info = {"python": platform.python_version(), "torch": torch.__version__, "mujoco": mujoco.__version__, "warp": wp.__version__, "cpu": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(), "date": time.strftime("%Y-%m-%d")}
+  if device.startswith("cuda"):
+    info["gpu"] = torch.cuda.get_device_name(device)
+    info["driver"] = torch.version.cuda
+  return info
+
+
+def main(args: BenchArgs) -> dict:
+  device = check_device(args.device)
+  on_cuda = device.startswith("cuda")
+  sizes = args.sizes or ((1024, 4096, 8192, 16384) if on_cuda else (8, 32))
+  backends = args.backends or (("warp",) if on_cuda else ("mujoco", "warp"))
+  if args.steps < 1:
+    raise MyoDexError(f"--steps must be at least 1, got {args.steps}")
+  rows = []
+  for tasks in args.task_sets:
+    for n in sizes:
+      for backend in backends:
+        rows.append(bench_env(tasks, n, device, backend, args))
+        _print_row(rows[-1])
+      if args.rollout_baseline:
+        rows.append(bench_rollout(tasks, n, args))
+        _print_row(rows[-1])
+  result = {"machine": machine_info(device), "args": asdict(args), "rows": rows}
+  Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+  Path(args.out).write_text(json.dumps(result, indent=1))
+  print(f"wrote {args.out}")
+  return result
+
+
+def _print_row(row: dict) -> None:
+  raw = f"{row['raw_steps_per_s']:>12,.0f}" if "raw_steps_per_s" in row else f"{'':>12}"
+  ratio = f"{row['env_over_raw']:>6.2f}" if "env_over_raw" in row else f"{'':>6}"
+  print(f"{row['tasks'][:24]:<24} {row['nworld']:>6} {row['backend']:<8} env {row['env_steps_per_s']:>12,.0f} ctrl/s  raw {raw}  env/raw {ratio}")

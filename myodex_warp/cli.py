@@ -1,0 +1,141 @@
+"""The `myodex` command line (also `python -m myodex_warp`).
+
+  myodex assets fetch [--cache-dir D]          download, verify and extract the MyoSuite data archive
+  myodex tasks [--split S] [--json]            list the MyoDM tasks
+  myodex info TASK [--json]                    dimensions of a task's model
+  myodex rollout --task T ... --out F.npz      run a policy, record reward terms, qpos, errors, dones
+  myodex export-usd --task T ... --out F.usd   a rollout as a USD stage
+  myodex eval --checkpoint C ... --json OUT    success, error and orientation per task
+  myodex synergy / noise / report              the paper's analyses
+  myodex bench                                 throughput of physics, env and training
+
+Every command's flags come from a dataclass through tyro (`myodex COMMAND --help`). Bad input ends with one
+line naming the bad value and what is accepted, and exit code 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Annotated
+
+import tyro
+
+from myodex_warp.errors import MyoDexError
+
+
+@dataclass
+class AssetsArgs:
+  """Download MyoSuite 2.12.2's wheel, verify its sha256 and extract the scene files into the cache."""
+
+  action: Annotated[str, tyro.conf.Positional] = "fetch"
+  """Only `fetch`."""
+  cache_dir: str | None = None
+  """Cache directory (default: $MYODEX_WARP_CACHE or ~/.cache/myodex-warp)."""
+
+
+def assets_main(args: AssetsArgs) -> None:
+  from myodex_warp.sim import assets
+
+  if args.action != "fetch":
+    raise MyoDexError(f"unknown assets action {args.action!r}; accepted: fetch")
+  print(assets.fetch(args.cache_dir))
+
+
+@dataclass
+class TasksArgs:
+  """List the MyoDM track tasks, one record per task."""
+
+  split: str | None = None
+  """Only the tasks of this split (pretrain14, heldout43, paper57, all90)."""
+  json: bool = False
+  """Print JSON records instead of a table."""
+  frames: bool = True
+  """Read each reference file for its number of frames (needs the asset cache)."""
+  cache_dir: str | None = None
+
+
+def tasks_main(args: TasksArgs) -> None:
+  from myodex_warp.sim.scene import reference_path
+  from myodex_warp.tasks import registry
+  from myodex_warp.tasks.reference import load_reference
+
+  tasks = registry.split(args.split) if args.split else registry.all_tasks()
+  records = []
+  for t in tasks:
+    record = {"id": t.id, "name": t.name, "object": t.object, "reference": t.reference, "splits": list(registry.splits_of(t))}
+    if args.frames:
+      record["frames"] = load_reference(reference_path(t, args.cache_dir)).nframe
+    if t.note:
+      record["note"] = t.note
+    records.append(record)
+  if args.json:
+    print(json.dumps(records, indent=1))
+    return
+  for r in records:
+    frames = f"{r['frames']:>4}" if "frames" in r else ""
+    print(f"{r['name']:<24} {r['id']:<34} {r['object']:<15} {frames}  {','.join(r['splits'])}")
+
+
+@dataclass
+class InfoArgs:
+  """Dimensions of a task's compiled model."""
+
+  task: Annotated[str, tyro.conf.Positional]
+  json: bool = False
+  cache_dir: str | None = None
+
+
+def info_main(args: InfoArgs) -> None:
+  from myodex_warp.sim.scene import load_task, model_info
+
+  info = model_info(load_task(args.task, args.cache_dir))
+  if args.json:
+    print(json.dumps(info, indent=1))
+  else:
+    for key, value in info.items():
+      print(f"{key:<18} {value}")
+
+
+# Each command's module is imported only when it runs, so `myodex tasks` starts without torch or warp.
+COMMANDS: dict[str, tuple[str, str, str]] = {
+  "assets": (__name__, "AssetsArgs", "assets_main"),
+  "tasks": (__name__, "TasksArgs", "tasks_main"),
+  "info": (__name__, "InfoArgs", "info_main"),
+  "rollout": ("myodex_warp.envs.rollout", "RolloutArgs", "main"),
+  "export-usd": ("myodex_warp.export.usd_cli", "ExportUsdArgs", "main"),
+  "eval": ("myodex_warp.training.evaluate", "EvalArgs", "main"),
+  "synergy": ("myodex_warp.analysis.synergy", "SynergyArgs", "main"),
+  "noise": ("myodex_warp.analysis.noise", "NoiseArgs", "main"),
+  "report": ("myodex_warp.analysis.report", "ReportArgs", "main"),
+  "bench": ("myodex_warp.bench.run", "BenchArgs", "main"),
+}
+
+
+def _command(name: str) -> tuple[type, Callable]:
+  if name not in COMMANDS:
+    raise MyoDexError(f"unknown command {name!r}; accepted: {', '.join(COMMANDS)}")
+  module, args_type, run = COMMANDS[name]
+  loaded = importlib.import_module(module)
+  return getattr(loaded, args_type), getattr(loaded, run)
+
+
+def main(argv: list[str] | None = None) -> int:
+  argv = list(sys.argv[1:] if argv is None else argv)
+  try:
+    if not argv or argv[0] in ("-h", "--help"):
+      print(__doc__)
+      return 0
+    args_type, run = _command(argv[0])
+    run(tyro.cli(args_type, args=argv[1:], prog=f"myodex {argv[0]}"))
+  except MyoDexError as e:
+    print(f"myodex: error: {e}", file=sys.stderr)
+    return 2
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

@@ -1,0 +1,135 @@
+"""Rollouts of a policy in the batched environment, recorded per step and world.
+
+`run_rollout` is the scripting and debugging entry point behind `myodex rollout`, the USD export and the
+synergy recordings. A policy is `zero`, `random` (uniform in [-1, 1], seeded), a `.npy` file of actions
+(nstep, nworld, 45) or (nstep, 45), or a checkpoint (its deterministic actor).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from myodex_warp.envs.config import EnvCfg
+from myodex_warp.envs.myodex_env import NU, MyoDexEnv
+from myodex_warp.errors import MyoDexError
+
+Policy = Callable[[dict[str, torch.Tensor]], torch.Tensor]
+
+
+def make_policy(env: MyoDexEnv, policy: str, actions: str | None = None, seed: int = 0) -> Policy:
+  """The policy named by `policy` (zero, random or a checkpoint path), or the actions stored in `actions`."""
+  n = env.num_envs
+  if actions is not None:
+    stored = np.load(actions)
+    if stored.ndim == 2:
+      stored = np.broadcast_to(stored[:, None], (stored.shape[0], n, stored.shape[1]))
+    if stored.ndim != 3 or stored.shape[1:] != (n, NU):
+      raise MyoDexError(f"actions file {actions} has shape {stored.shape}; expected (nstep, {n}, {NU}) or (nstep, {NU})")
+    frames = iter(torch.tensor(np.ascontiguousarray(stored), dtype=torch.float32, device=env.device))
+
+    def replay(_obs):
+      try:
+        return next(frames)
+      except StopIteration:
+        raise MyoDexError(f"actions file {actions} holds {stored.shape[0]} steps; ask for no more with --steps") from None
+
+    return replay
+  if policy == "zero":
+    return lambda _obs: torch.zeros(n, NU, device=env.device)
+  if policy == "random":
+    generator = torch.Generator(device=env.device).manual_seed(seed)
+    return lambda _obs: torch.rand(n, NU, generator=generator, device=env.device) * 2.0 - 1.0
+  if Path(policy).suffix == ".pt":
+    from myodex_warp.training.policy import load_actor
+
+    actor = load_actor(policy, env)
+    return lambda obs: actor(obs)
+  raise MyoDexError(f"unknown policy {policy!r}; accepted: zero, random, or a checkpoint file (.pt)")
+
+
+@dataclass
+class Recording:
+  """Per step (first axis) and world (second axis)."""
+
+  reward: list[np.ndarray] = field(default_factory=list)
+  terms: dict[str, list[np.ndarray]] = field(default_factory=dict)
+  qpos: list[np.ndarray] = field(default_factory=list)
+  act: list[np.ndarray] = field(default_factory=list)
+  pos_err: list[np.ndarray] = field(default_factory=list)
+  done: list[np.ndarray] = field(default_factory=list)
+  target: list[np.ndarray] = field(default_factory=list)
+
+  def arrays(self) -> dict[str, np.ndarray]:
+    out = {k: np.stack(getattr(self, k)) for k in ("reward", "qpos", "act", "pos_err", "done", "target")}
+    out.update({f"reward_{k}": np.stack(v) for k, v in self.terms.items()})
+    return out
+
+
+def run_rollout(env: MyoDexEnv, policy: Policy, steps: int) -> Recording:
+  """Steps `env` `steps` times under `policy` and records what the state was after each step.
+
+  qpos, act and target are those of the state the reward was computed on (before finished worlds reset):
+  target is the reference object pose (nworld, 7) at that step.
+  """
+  rec = Recording()
+  obs = env.obs
+  for _ in range(steps):
+    with torch.no_grad():
+      actions = policy(obs)
+    result = env.step(actions)
+    ctx = result.ctx
+    obs = result.obs
+    rec.reward.append(result.reward.cpu().numpy())
+    for name, value in result.terms.items():
+      rec.terms.setdefault(name, []).append(value.cpu().numpy())
+    rec.qpos.append(ctx.qpos.cpu().numpy())
+    rec.act.append(ctx.act.cpu().numpy())
+    rec.target.append(torch.cat((ctx.target_pos, ctx.target_quat), -1).cpu().numpy())
+    rec.pos_err.append(ctx.pos_err.cpu().numpy())
+    rec.done.append((result.terminated | result.time_out).cpu().numpy())
+  return rec
+
+
+@dataclass
+class RolloutArgs:
+  """Run a policy in the batched environment and write what happened per step and world to an .npz."""
+
+  task: str = "cup-drink1"
+  """Task name, MyoSuite id or split (comma-separated for a mix)."""
+  out: str = "rollout.npz"
+  num_envs: int = 4
+  steps: int = 75
+  policy: str = "zero"
+  """zero, random, or a checkpoint (.pt)."""
+  actions: str | None = None
+  """A .npy file of actions (nstep, num_envs, 45) or (nstep, 45), replayed instead of a policy."""
+  device: str = "cpu"
+  physics: str = "auto"
+  """auto, warp or mujoco."""
+  seed: int = 0
+  cache_dir: str | None = None
+
+
+def rollout_env(args: RolloutArgs) -> MyoDexEnv:
+  from myodex_warp.sim.physics import PhysicsCfg
+
+  cfg = EnvCfg(tasks=(args.task,), num_envs=args.num_envs, device=args.device, seed=args.seed, cache_dir=args.cache_dir, physics=PhysicsCfg(backend=args.physics))
+  return MyoDexEnv(cfg)
+
+
+def main(args: RolloutArgs) -> Path:
+  if args.steps < 1:
+    raise MyoDexError(f"--steps must be at least 1, got {args.steps}")
+  env = rollout_env(args)
+  rec = run_rollout(env, make_policy(env, args.policy, args.actions, args.seed), args.steps)
+  out = Path(args.out)
+  out.parent.mkdir(parents=True, exist_ok=True)
+  world_task = np.array([env.task_names[t] for t in env.world_task_np])
+  np.savez_compressed(out, **rec.arrays(), world_task=world_task)
+  print(f"wrote {out}: {args.steps} steps x {env.num_envs} worlds, mean reward {np.mean(rec.reward):.4f}")
+  return out

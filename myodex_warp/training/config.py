@@ -1,0 +1,231 @@
+"""Training configuration: PPO hyperparameters, the run loop and the environment, with presets.
+
+Every configuration is a dataclass built by a factory function, so that each script gets fresh instances and
+every field is a command-line flag (`tyro`). Progress is counted in iterations and in environment samples:
+one iteration collects `num_envs × num_steps_per_env` samples. `docs/training.md` maps the paper's Table A.1
+onto these fields.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import TypeVar
+
+import tyro
+
+from myodex_warp.envs.config import EnvCfg
+from myodex_warp.errors import MyoDexError, unknown_value
+
+KINDS = ("prior", "expert", "finetune")
+SCHEDULES = ("fixed", "adaptive")
+
+
+@dataclass
+class PpoCfg:
+  """rsl-rl PPO hyperparameters and the actor/critic networks."""
+
+  gamma: float = 0.95
+  lam: float = 0.95
+  clip_param: float = 0.2
+  value_loss_coef: float = 0.5
+  entropy_coef: float = 0.001
+  num_learning_epochs: int = 5
+  num_mini_batches: int = 16
+  learning_rate: float = 1e-5
+  schedule: str = "fixed"
+  """`fixed` or `adaptive` (rsl-rl scales the rate to keep the KL near `desired_kl`)."""
+  desired_kl: float = 0.01
+  max_grad_norm: float = 1.0
+  init_noise_std: float = 0.2
+  """Initial action standard deviation; the paper's initial log-std −1.6 is exp(−1.6) ≈ 0.2."""
+  actor_hidden_dims: tuple[int, ...] = (256, 128)
+  critic_hidden_dims: tuple[int, ...] = (256, 128)
+  activation: str = "elu"
+  obs_normalization: bool = True
+  """Empirical normalisation of the actor's and the critic's observations."""
+
+
+@dataclass
+class RunnerCfg:
+  """The training loop: rollout length, budget, checkpoints and logging."""
+
+  num_steps_per_env: int = 128
+  max_iterations: int = 100
+  """Total iterations of the run (a resumed run continues up to this number)."""
+  max_samples: int = 0
+  """Total environment samples; when positive it replaces `max_iterations` (rounded up to whole iterations)."""
+  save_interval: int = 50
+  """Iterations between checkpoints; one is always written at the end."""
+  log_root: str = "runs"
+  run_name: str = ""
+  """Name of the run directory under `log_root` (empty: `<kind>_<time stamp>`)."""
+  logger: str = "tensorboard"
+
+
+@dataclass
+class TrainCfg:
+  """One PPO run: environment, algorithm, loop."""
+
+  env: EnvCfg = field(default_factory=EnvCfg)
+  ppo: PpoCfg = field(default_factory=PpoCfg)
+  runner: RunnerCfg = field(default_factory=RunnerCfg)
+  kind: str = "prior"
+  """What the run trains, recorded for evaluation: `prior` (multi-task), `expert` (single task), `finetune`."""
+  resume: str | None = None
+  """Continue a stopped run: `latest` (newest run under `log_root`), a run directory or a checkpoint file."""
+  seed: int = 0
+  """Seeds torch and the environment (overrides `env.seed`)."""
+  device: str | None = None
+  """`cpu`, `cuda` or `cuda:N`; overrides `env.device` when given."""
+
+
+def samples_per_iteration(cfg: TrainCfg) -> int:
+  return cfg.env.num_envs * cfg.runner.num_steps_per_env
+
+
+def total_iterations(cfg: TrainCfg) -> int:
+  """The run's iteration budget: `max_samples` rounded up to whole iterations when set, else `max_iterations`."""
+  if cfg.runner.max_samples > 0:
+    return math.ceil(cfg.runner.max_samples / samples_per_iteration(cfg))
+  return cfg.runner.max_iterations
+
+
+def check(cfg: TrainCfg) -> None:
+  """Raises MyoDexError for values the runner cannot use."""
+  if cfg.kind not in KINDS:
+    raise unknown_value("run kind", cfg.kind, KINDS)
+  if cfg.ppo.schedule not in SCHEDULES:
+    raise unknown_value("learning-rate schedule", cfg.ppo.schedule, SCHEDULES)
+  positive = {
+    "env.num_envs": cfg.env.num_envs,
+    "runner.num_steps_per_env": cfg.runner.num_steps_per_env,
+    "runner.save_interval": cfg.runner.save_interval,
+    "ppo.num_learning_epochs": cfg.ppo.num_learning_epochs,
+    "ppo.num_mini_batches": cfg.ppo.num_mini_batches,
+  }
+  for name, value in positive.items():
+    if value < 1:
+      raise MyoDexError(f"{name} is {value}; it must be a positive integer")
+  if cfg.runner.max_samples <= 0 and cfg.runner.max_iterations < 1:
+    raise MyoDexError(f"runner.max_iterations is {cfg.runner.max_iterations}; give a positive number or runner.max_samples")
+  if samples_per_iteration(cfg) < cfg.ppo.num_mini_batches:
+    raise MyoDexError(
+      f"ppo.num_mini_batches is {cfg.ppo.num_mini_batches} but one iteration holds only {samples_per_iteration(cfg)} "
+      "samples (env.num_envs × runner.num_steps_per_env); use at most that many"
+    )
+
+
+def resolved(cfg: TrainCfg) -> TrainCfg:
+  """Applies the top-level `device` and `seed` to the environment and checks the result."""
+  if cfg.device is not None:
+    cfg.env.device = cfg.device
+  cfg.env.seed = cfg.seed
+  check(cfg)
+  return cfg
+
+
+def rsl_rl_cfg(cfg: TrainCfg) -> dict:
+  """The `train_cfg` dict of rsl-rl 5.x's OnPolicyRunner for `cfg`."""
+  ppo = cfg.ppo
+
+  def model(hidden_dims: tuple[int, ...], distribution: dict | None) -> dict:
+    return {
+      "class_name": "rsl_rl.models.MLPModel",
+      "hidden_dims": list(hidden_dims),
+      "activation": ppo.activation,
+      "obs_normalization": ppo.obs_normalization,
+      "distribution_cfg": distribution,
+    }
+
+  gaussian = {"class_name": "rsl_rl.modules.GaussianDistribution", "init_std": ppo.init_noise_std, "std_type": "scalar"}
+  return {
+    "num_steps_per_env": cfg.runner.num_steps_per_env,
+    "save_interval": cfg.runner.save_interval,
+    "logger": cfg.runner.logger,
+    "run_name": cfg.runner.run_name,
+    "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+    "actor": model(ppo.actor_hidden_dims, gaussian),
+    "critic": model(ppo.critic_hidden_dims, None),
+    "algorithm": {
+      "class_name": "rsl_rl.algorithms.PPO",
+      "num_learning_epochs": ppo.num_learning_epochs,
+      "num_mini_batches": ppo.num_mini_batches,
+      "clip_param": ppo.clip_param,
+      "gamma": ppo.gamma,
+      "lam": ppo.lam,
+      "value_loss_coef": ppo.value_loss_coef,
+      "entropy_coef": ppo.entropy_coef,
+      "learning_rate": ppo.learning_rate,
+      "max_grad_norm": ppo.max_grad_norm,
+      "schedule": ppo.schedule,
+      "desired_kl": ppo.desired_kl,
+    },
+  }
+
+
+def to_dict(cfg: object) -> dict:
+  return asdict(cfg)
+
+
+# Presets ------------------------------------------------------------------------------------------------------
+
+
+def paper_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
+  """Table A.1 on rsl-rl: 32 worlds × 128 steps = 4096 samples per iteration, 16 mini-batches of 256, lr 1e-5.
+
+  12.5k iterations (51.2 M samples) is the paper's prior; the budget here is the same.
+  """
+  return TrainCfg(
+    env=EnvCfg(tasks=tuple(tasks), num_envs=32),
+    ppo=PpoCfg(),
+    runner=RunnerCfg(num_steps_per_env=128, max_iterations=12_500, save_interval=500),
+  )
+
+
+def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
+  """Thousands of worlds on one GPU: 4096 worlds × 24 steps, adaptive lr 3e-4, 4 mini-batches.
+
+  Chosen for wall clock on one H100 by analogy with massively parallel legged-robot PPO; not measured yet.
+  The budget equals the paper's 51.2 M samples.
+  """
+  return TrainCfg(
+    env=EnvCfg(tasks=tuple(tasks), num_envs=4096, device="cuda"),
+    ppo=PpoCfg(learning_rate=3e-4, schedule="adaptive", num_mini_batches=4),
+    runner=RunnerCfg(num_steps_per_env=24, max_samples=51_200_000, save_interval=100),
+  )
+
+
+def cpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
+  """The README's main job: 32 worlds × 32 steps on the MuJoCo C backend, about 8 minutes on 2 cores.
+
+  Measured on 2 cores (docs/training.md): about 450 samples/s with learning, so 160k samples fit the budget.
+  """
+  return TrainCfg(
+    env=EnvCfg(tasks=tuple(tasks), num_envs=32, device="cpu"),
+    ppo=PpoCfg(learning_rate=1e-3, schedule="adaptive", num_mini_batches=4),
+    runner=RunnerCfg(num_steps_per_env=32, max_samples=160_000, save_interval=50),
+  )
+
+
+PRESETS: dict[str, Callable[[Sequence[str]], TrainCfg]] = {"paper": paper_preset, "gpu": gpu_preset, "cpu": cpu_preset}
+
+C = TypeVar("C", bound=TrainCfg)
+
+
+def parse_cli(
+  tasks: Sequence[str], kind: str, argv: Sequence[str] | None = None, cfg_type: type[C] = TrainCfg, description: str = ""
+) -> C:
+  """Builds a training config from the command line: `--preset paper|gpu|cpu` picks the defaults (cpu),
+  every other field is a flag of `cfg_type` (`--env.num-envs 4096`, `--device cuda`)."""
+  pre = argparse.ArgumentParser(add_help=False)
+  pre.add_argument("--preset", default="cpu")
+  known, rest = pre.parse_known_args(argv)
+  if known.preset not in PRESETS:
+    raise unknown_value("preset", known.preset, PRESETS)
+  base = PRESETS[known.preset](tasks)
+  base.kind = kind
+  default = cfg_type(**{f: getattr(base, f) for f in TrainCfg.__dataclass_fields__})
+  return tyro.cli(cfg_type, default=default, args=rest, description=description)
