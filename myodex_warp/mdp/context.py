@@ -30,7 +30,7 @@ class TaskTable:
     robot: (T, F, 29) target qpos[:29], padded by repeating the last frame.
     object: (T, F, 7) target object position and quaternion.
     nframe: (T,) frames of each reference.
-    qpos_init: (T, nq) pre-grasp qpos.
+    qpos_init: (T, nq) pre-grasp qpos, float64 so that MuJoCo C resets to it exactly.
     lift_z: (T,) lift-bonus height.
     vocab_index: (T,) each task's index in the one-hot vocabulary.
   """
@@ -56,7 +56,7 @@ class TaskTable:
       robot=padded([s.reference.robot for s in scenes]),
       object=padded([s.reference.object for s in scenes]),
       nframe=torch.tensor([s.reference.nframe for s in scenes], device=device),
-      qpos_init=torch.tensor(np.stack([s.qpos_init for s in scenes]), dtype=torch.float32, device=device),
+      qpos_init=torch.tensor(np.stack([s.qpos_init for s in scenes]), dtype=torch.float64, device=device),
       lift_z=torch.tensor([s.lift_z for s in scenes], dtype=torch.float32, device=device),
       vocab_index=torch.tensor([vocabulary.index(s.name) for s in scenes], device=device),
     )

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import TypeVar
 
 import tyro
@@ -140,7 +140,7 @@ def rsl_rl_cfg(cfg: TrainCfg) -> dict:
       "distribution_cfg": distribution,
     }
 
-  gaussian = {"class_name": "rsl_rl.modules.GaussianDistribution", "init_std": ppo.init_noise_std, "std_type": "scalar"}
+  gaussian = {"class_name": "rsl_rl.modules.GaussianDistribution", "init_std": ppo.init_noise_std, "std_type": "log"}
   return {
     "num_steps_per_env": cfg.runner.num_steps_per_env,
     "save_interval": cfg.runner.save_interval,
@@ -164,10 +164,6 @@ def rsl_rl_cfg(cfg: TrainCfg) -> dict:
       "desired_kl": ppo.desired_kl,
     },
   }
-
-
-def to_dict(cfg: object) -> dict:
-  return asdict(cfg)
 
 
 # Presets ------------------------------------------------------------------------------------------------------
@@ -201,12 +197,13 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
 def cpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
   """The README's main job: 32 worlds × 32 steps on the MuJoCo C backend, about 8 minutes on 2 cores.
 
-  Measured on 2 cores (docs/training.md): about 450 samples/s with learning, so 160k samples fit the budget.
+  Measured on 2 cores (docs/training.md): about 900 samples/s with learning on an otherwise idle machine, so
+  300k samples (293 iterations) fit with margin for startup and a busier machine.
   """
   return TrainCfg(
     env=EnvCfg(tasks=tuple(tasks), num_envs=32, device="cpu"),
     ppo=PpoCfg(learning_rate=1e-3, schedule="adaptive", num_mini_batches=4),
-    runner=RunnerCfg(num_steps_per_env=32, max_samples=160_000, save_interval=50),
+    runner=RunnerCfg(num_steps_per_env=32, max_samples=300_000, save_interval=50),
   )
 
 
@@ -229,3 +226,11 @@ def parse_cli(
   base.kind = kind
   default = cfg_type(**{f: getattr(base, f) for f in TrainCfg.__dataclass_fields__})
   return tyro.cli(cfg_type, default=default, args=rest, description=description)
+
+
+def run_script(main: Callable[[Sequence[str] | None], object]) -> None:
+  """Runs a training script's `main`, showing a MyoDexError as one line instead of a traceback."""
+  try:
+    main(None)
+  except MyoDexError as error:
+    raise SystemExit(f"error: {error}") from None

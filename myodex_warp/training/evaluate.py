@@ -1,0 +1,118 @@
+"""Deterministic evaluation of a checkpoint: the actor's mean action, S/E/O/solved per task.
+
+Each task gets `episodes` worlds that run one full episode from the task's pre-grasp; a world whose episode
+ends early starts another, which counts when it finishes within the same `episode_length` steps. One
+evaluation is made per noise level on the observed object position. The result is the eval document of
+`myodex_warp.analysis.report` (`"format": "myodex-eval/1"`), written to
+`<out_dir>/<label>_noise<mm>mm.json` (default out_dir: `eval/` beside the checkpoint).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+from rsl_rl.models import MLPModel
+
+from myodex_warp.analysis.report import EVAL_FORMAT, KINDS, SOLVED_SUCCESS
+from myodex_warp.envs.myodex_env import MyoDexEnv
+from myodex_warp.envs.rsl_rl import RslRlVecEnv
+from myodex_warp.errors import MyoDexError, unknown_value
+from myodex_warp.tasks import registry
+from myodex_warp.training.runner import atomic_write_text, build_actor, check_sizes, env_cfg_from_infos, load_checkpoint
+
+def load_policy(data: dict, env: MyoDexEnv, where: str) -> MLPModel:
+  """The checkpoint's actor in eval mode; its deterministic output is the Gaussian's mean."""
+  infos = data["infos"]
+  check_sizes(infos, env.obs_dims, where)
+  actor = build_actor(RslRlVecEnv(env).get_observations(), infos["actor_cfg"], infos["obs_groups"]).to(env.device)
+  actor.load_state_dict(data["actor_state_dict"])
+  return actor.eval()
+
+
+def run_episodes(env: MyoDexEnv, actor: MLPModel) -> dict[str, dict[str, float]]:
+  """Resets every world, runs `episode_length` deterministic steps; per-task metrics of the finished episodes."""
+  vec = RslRlVecEnv(env)
+  obs = vec.reset()
+  env.pop_metrics()
+  with torch.inference_mode():
+    for _ in range(env.cfg.episode_length):
+      obs, _, _, _ = vec.step(actor(obs))
+  return env.pop_metrics()
+
+
+def eval_document(checkpoint: str, infos: dict, kind: str, label: str, episodes: int, noise_mm: float, metrics: dict) -> dict:
+  tasks = {
+    name: {
+      "success": row["success"],
+      "error": row["error"],
+      "orientation": row["orientation"],
+      "solved": row["success"] >= SOLVED_SUCCESS,
+      "episodes": int(row["episodes"]),
+    }
+    for name, row in metrics.items()
+  }
+  mean = lambda key: sum(t[key] for t in tasks.values()) / len(tasks)  # noqa: E731
+  return {
+    "format": EVAL_FORMAT,
+    "checkpoint": checkpoint,
+    "kind": kind,
+    "label": label,
+    "samples": int(infos["samples"]),
+    "iterations": int(infos["iteration"]),
+    "episodes": episodes,
+    "noise_mm": float(noise_mm),
+    "tasks": tasks,
+    "mean": {
+      "success": mean("success"),
+      "error": mean("error"),
+      "orientation": mean("orientation"),
+      "solved": sum(t["solved"] for t in tasks.values()),
+      "num_tasks": len(tasks),
+    },
+  }
+
+
+def evaluate(
+  checkpoint: str | Path,
+  tasks: Sequence[str] = (),
+  episodes: int = 10,
+  noise_mm: Sequence[float] = (0.0,),
+  device: str = "cpu",
+  kind: str = "",
+  label: str = "",
+  out_dir: str | Path | None = None,
+) -> dict[float, dict]:
+  """Evaluates `checkpoint` on `tasks` (default: the tasks it was trained on) once per noise level.
+
+  `kind` defaults to the run's kind (student checkpoints are `student`), `label` to the run directory's name.
+  Returns {noise_mm: eval document} and writes each document (see the module docstring).
+  """
+  checkpoint = Path(checkpoint)
+  data = load_checkpoint(checkpoint)
+  infos = data["infos"]
+  kind = kind or infos["kind"]
+  if kind not in KINDS:
+    raise unknown_value("eval kind", kind, KINDS)
+  if episodes < 1:
+    raise MyoDexError(f"episodes is {episodes}; evaluate at least 1 episode per task")
+  if any(level < 0 for level in noise_mm):
+    raise MyoDexError(f"noise_mm {list(noise_mm)} has a negative level; give standard deviations in mm >= 0")
+  label = label or checkpoint.parent.name
+  names = tuple(t.name for t in registry.resolve(tuple(tasks) or tuple(infos["tasks"])))
+  env_cfg = env_cfg_from_infos(infos, tasks=names, num_envs=len(names) * episodes, device=device)
+  env = MyoDexEnv(env_cfg)
+  actor = load_policy(data, env, str(checkpoint))
+  out_dir = Path(out_dir) if out_dir is not None else checkpoint.parent / "eval"
+  out_dir.mkdir(parents=True, exist_ok=True)
+  docs = {}
+  for level in noise_mm:
+    # The environment reads the noise level at every observation, so one environment serves every level.
+    env.cfg.observations.noise_mm = float(level)
+    doc = eval_document(str(checkpoint), infos, kind, label, episodes, level, run_episodes(env, actor))
+    atomic_write_text(out_dir / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', label)}_noise{level:g}mm.json", json.dumps(doc, indent=2))
+    docs[float(level)] = doc
+  return docs

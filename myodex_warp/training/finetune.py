@@ -1,0 +1,85 @@
+"""Fine-tuning a prior on one held-out task (the paper's Table 1 and 2 protocol).
+
+The new run starts from the prior's actor and critic weights, observation normalisers included (the
+optimizer starts fresh), and trains PPO as configured. At the end `finetune.json` in the run directory holds:
+
+  {"prior": "runs/prior/latest.pt", "task": "apple-lift",
+   "solved_at": {"iteration": 12, "samples": 12288} or null,   first iteration with mean success >= solve_success
+   "success_at": {"4096000": 0.85, ...},                       success of the first iteration at or past each
+                                                               sample budget; null where the run stopped earlier
+   "final": {"iteration": 40, "samples": 40960, "success": 0.9}}
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from rsl_rl.runners import OnPolicyRunner
+
+from myodex_warp.envs.myodex_env import MyoDexEnv
+from myodex_warp.errors import MyoDexError
+from myodex_warp.tasks import registry
+from myodex_warp.training.config import TrainCfg
+from myodex_warp.training.runner import METRICS, Prior, RunResult, atomic_write_text, check_sizes, load_checkpoint, read_jsonl, train
+
+PAPER_ITERATION = 4096
+"""Samples per iteration of the paper, to express its budgets of 1k, 2k and 3k iterations in samples."""
+
+
+def _paper_budgets() -> tuple[int, ...]:
+  return tuple(k * 1000 * PAPER_ITERATION for k in (1, 2, 3))
+
+
+@dataclass
+class FinetuneCfg(TrainCfg):
+  """A PPO run on one task that starts from a prior checkpoint."""
+
+  prior: str = ""
+  """The prior's checkpoint (`runs/<prior>/latest.pt`)."""
+  budgets: tuple[int, ...] = field(default_factory=_paper_budgets)
+  """Sample budgets at which success is recorded (default: the paper's 1k, 2k and 3k iterations)."""
+  solve_success: float = 0.8
+
+
+def load_prior(path: str | Path) -> Prior:
+  """A `prior` hook for `train` that copies the checkpoint's actor and critic (with normalisers) into the runner."""
+  data = load_checkpoint(path)
+
+  def apply(runner: OnPolicyRunner, env: MyoDexEnv) -> None:
+    check_sizes(data["infos"], env.obs_dims, f"prior {path}")
+    if "critic_state_dict" not in data:
+      raise MyoDexError(f"prior {path} has no critic (a distilled student?); fine-tune from a PPO checkpoint")
+    runner.alg.load(data, {"actor": True, "critic": True}, strict=True)
+
+  return apply
+
+
+def solve_summary(records: list[dict], budgets: tuple[int, ...], solve_success: float) -> dict:
+  """`solved_at`, `success_at` and `final` of finetune.json from metrics.jsonl records."""
+  scored = [r for r in records if r["mean_success"] is not None]
+  solved = next((r for r in scored if r["mean_success"] >= solve_success), None)
+  success_at = {}
+  for budget in budgets:
+    reached = next((r for r in scored if r["samples"] >= budget), None)
+    success_at[str(budget)] = None if reached is None else reached["mean_success"]
+  last = records[-1] if records else {"iteration": 0, "samples": 0, "mean_success": None}
+  return {
+    "solved_at": None if solved is None else {"iteration": solved["iteration"], "samples": solved["samples"]},
+    "success_at": success_at,
+    "final": {"iteration": last["iteration"], "samples": last["samples"], "success": last["mean_success"]},
+  }
+
+
+def finetune(cfg: FinetuneCfg) -> tuple[RunResult, dict]:
+  """Fine-tunes `cfg.prior` on the single task of `cfg.env.tasks`; returns the run and the finetune.json content."""
+  if not cfg.prior and not cfg.resume:
+    raise MyoDexError("fine-tuning needs --prior CHECKPOINT (e.g. runs/<prior run>/latest.pt)")
+  tasks = registry.resolve(cfg.env.tasks)
+  if len(tasks) != 1:
+    raise MyoDexError(f"fine-tuning takes one task; env.tasks {list(cfg.env.tasks)} names {len(tasks)}")
+  result = train(cfg, prior=load_prior(cfg.prior) if cfg.prior else None)
+  summary = {"prior": cfg.prior, "task": tasks[0].name, **solve_summary(read_jsonl(result.run_dir / METRICS), tuple(cfg.budgets), cfg.solve_success)}
+  atomic_write_text(result.run_dir / "finetune.json", json.dumps(summary, indent=2))
+  return result, summary

@@ -1,0 +1,420 @@
+"""The training core shared by every script: MyoDexEnv → RslRlVecEnv → rsl-rl's OnPolicyRunner, one iteration at a time.
+
+A run directory `<log_root>/<run_name>/` holds:
+
+- `config.json`: the resolved TrainCfg (`dataclasses.asdict`);
+- `versions.json`: python, torch, mujoco, mujoco_warp, warp and rsl_rl versions and the git revision (`dirty`
+  when the work tree has changes; "unknown" outside git);
+- TensorBoard event files;
+- `metrics.jsonl`: one line per iteration with the keys `iteration` (iterations done), `samples` (environment
+  samples done), `wall_time` (s of training, summed over resumed sessions), `samples_per_s`, `mean_reward`
+  (mean return of the episodes finished in the iteration; null if none), `step_reward` (mean reward per step),
+  `episodes`, `mean_success`, `mean_error` (means over the tasks with a finished episode; null if none) and
+  `tasks` ({task: {"success", "error"}});
+- checkpoints `model_<iterations>.pt` every `save_interval` iterations and at the end, and `latest.pt`; each is
+  written atomically, so a write cut short never replaces the last complete one;
+- `curve.png`: success against samples (the paper's Fig. 7), written at the end.
+
+A checkpoint is rsl-rl's format (`actor_state_dict`, `critic_state_dict`, `optimizer_state_dict`, `iter`) with
+`infos` = {"iteration", "samples", "wall_time", "kind", "tasks", "obs_dims", "num_actions", "actor_cfg",
+"obs_groups", "env"}: enough to resume the run and to rebuild the actor for evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import platform
+import subprocess
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+
+import torch
+from matplotlib.figure import Figure
+from rsl_rl.models import MLPModel
+from rsl_rl.runners import OnPolicyRunner
+from rsl_rl.utils import check_nan, resolve_class
+from tensordict import TensorDict
+from torch.utils.tensorboard import SummaryWriter
+
+from myodex_warp.analysis.synergy import save_figure
+from myodex_warp.envs.config import EnvCfg
+from myodex_warp.envs.myodex_env import NU, MyoDexEnv
+from myodex_warp.envs.rsl_rl import RslRlVecEnv
+from myodex_warp.errors import MyoDexError
+from myodex_warp.training import config as cfg_lib
+from myodex_warp.training.config import TrainCfg
+
+LATEST = "latest.pt"
+METRICS = "metrics.jsonl"
+_PACKAGES = {"torch": "torch", "mujoco": "mujoco", "mujoco_warp": "mujoco-warp", "warp": "warp-lang", "rsl_rl": "rsl-rl-lib"}
+
+
+@dataclass
+class Progress:
+  """Counters of a run, stored in every checkpoint so that a resumed run continues them."""
+
+  iteration: int = 0
+  samples: int = 0
+  wall_time: float = 0.0
+
+
+@dataclass
+class RunResult:
+  run_dir: Path
+  checkpoint: Path
+  progress: Progress
+
+
+# Files --------------------------------------------------------------------------------------------------------
+
+
+def atomic_save(obj: object, path: str | Path) -> Path:
+  """`torch.save` to a temporary file in the same directory, fsync, then rename over `path`.
+
+  The rename is atomic, so `path` holds either the previous complete file or the new one, never a partial write.
+  """
+  path = Path(path)
+  tmp = path.with_name(f".{path.name}.tmp")
+  try:
+    with open(tmp, "wb") as f:
+      torch.save(obj, f)
+      f.flush()
+      os.fsync(f.fileno())
+    os.replace(tmp, path)
+  finally:
+    tmp.unlink(missing_ok=True)
+  _fsync_dir(path.parent)
+  return path
+
+
+def _fsync_dir(directory: Path) -> None:
+  # The rename is durable only once the directory entry is on disk too.
+  fd = os.open(directory, os.O_RDONLY)
+  try:
+    os.fsync(fd)
+  finally:
+    os.close(fd)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+  tmp = path.with_name(f".{path.name}.tmp")
+  with open(tmp, "w") as f:
+    f.write(text)
+    f.flush()
+    os.fsync(f.fileno())
+  os.replace(tmp, path)
+
+
+def append_jsonl(path: Path, record: dict) -> None:
+  """Appends one JSON line and forces it to disk, so a killed run keeps every completed iteration."""
+  with open(path, "a") as f:
+    f.write(json.dumps(record) + "\n")
+    f.flush()
+    os.fsync(f.fileno())
+
+
+def read_jsonl(path: str | Path) -> list[dict]:
+  path = Path(path)
+  if not path.exists():
+    return []
+  return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def versions() -> dict[str, str]:
+  """Versions of the stack and the git revision of this checkout."""
+  out = {"python": platform.python_version()}
+  for name, dist in _PACKAGES.items():
+    try:
+      out[name] = metadata.version(dist)
+    except metadata.PackageNotFoundError:
+      out[name] = "not installed"
+  root = Path(__file__).resolve().parents[2]
+  try:
+    rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+    status = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True, check=True).stdout
+    out["git"] = rev + ("-dirty" if status.strip() else "")
+  except (OSError, subprocess.CalledProcessError):
+    out["git"] = "unknown"
+  return out
+
+
+def from_dict(cls: type, data: dict):
+  """Rebuilds a (nested) config dataclass from `dataclasses.asdict` output; JSON lists become tuples."""
+  default = cls()
+  kwargs = {}
+  for f in dataclasses.fields(cls):
+    if f.name not in data:
+      continue
+    value, current = data[f.name], getattr(default, f.name)
+    if dataclasses.is_dataclass(current):
+      value = from_dict(type(current), value)
+    elif isinstance(value, list):
+      value = tuple(value)
+    kwargs[f.name] = value
+  return cls(**kwargs)
+
+
+# Checkpoints --------------------------------------------------------------------------------------------------
+
+
+def load_checkpoint(path: str | Path) -> dict:
+  """Reads a checkpoint of this project (PPO or student) on the CPU; MyoDexError if it is not one."""
+  path = Path(path)
+  if not path.is_file():
+    raise MyoDexError(f"checkpoint {str(path)!r} does not exist")
+  data = torch.load(path, map_location="cpu", weights_only=False)
+  if not isinstance(data, dict) or "actor_state_dict" not in data or not isinstance(data.get("infos"), dict):
+    raise MyoDexError(f"{path} is not a myodex_warp checkpoint (expected actor_state_dict and infos)")
+  return data
+
+
+def check_sizes(infos: dict, obs_dims: dict[str, int], where: str) -> None:
+  """Raises MyoDexError when a checkpoint's observation or action sizes differ from the environment's."""
+  for group, size in infos["obs_dims"].items():
+    if obs_dims.get(group) != size:
+      raise MyoDexError(
+        f"{where}: the checkpoint's {group!r} observation has size {size} but the environment's has {obs_dims.get(group)}; "
+        "use the observation settings (env.observations) the checkpoint was trained with"
+      )
+  if infos["num_actions"] != NU:
+    raise MyoDexError(f"{where}: the checkpoint has {infos['num_actions']} actions but the environment has {NU}")
+
+
+def build_actor(obs: TensorDict, actor_cfg: dict, obs_groups: dict[str, list[str]]) -> MLPModel:
+  """The actor network described by a checkpoint's `actor_cfg` (rsl-rl's `actor` section)."""
+  cls, kwargs = resolve_class(actor_cfg)
+  return cls(obs, obs_groups, "actor", NU, **kwargs)
+
+
+def checkpoint_infos(cfg: TrainCfg, env: MyoDexEnv, progress: Progress, actor_cfg: dict, obs_groups: dict) -> dict:
+  return {
+    **dataclasses.asdict(progress),
+    "kind": cfg.kind,
+    "tasks": list(env.task_names),
+    "obs_dims": env.obs_dims,
+    "num_actions": NU,
+    "actor_cfg": actor_cfg,
+    "obs_groups": obs_groups,
+    "env": dataclasses.asdict(cfg.env),
+  }
+
+
+# Runs ---------------------------------------------------------------------------------------------------------
+
+
+def find_resume(cfg: TrainCfg) -> Path:
+  """The checkpoint that `cfg.resume` names: `latest` (the newest run under log_root, or run_name's), a run
+  directory (its latest.pt) or a checkpoint file."""
+  if cfg.resume == "latest":
+    root = Path(cfg.runner.log_root)
+    if cfg.runner.run_name:
+      candidates = [root / cfg.runner.run_name / LATEST]
+    else:
+      candidates = sorted(root.glob(f"*/{LATEST}"), key=lambda p: p.stat().st_mtime)
+    found = [p for p in candidates if p.is_file()]
+    if not found:
+      raise MyoDexError(f"resume 'latest': no run with {LATEST} under {str(root)!r}; give a run directory or checkpoint")
+    return found[-1]
+  path = Path(cfg.resume)
+  path = path / LATEST if path.is_dir() else path
+  if not path.is_file():
+    raise MyoDexError(f"resume {cfg.resume!r}: no such checkpoint or run directory; accepted: latest, a run directory, a .pt file")
+  return path
+
+
+def _new_run_dir(cfg: TrainCfg) -> Path:
+  name = cfg.runner.run_name or f"{cfg.kind}_{time.strftime('%Y%m%d_%H%M%S')}"
+  run_dir = Path(cfg.runner.log_root) / name
+  if (run_dir / LATEST).exists():
+    raise MyoDexError(f"run directory {str(run_dir)!r} already holds a run; pass --resume {run_dir} or another --runner.run-name")
+  run_dir.mkdir(parents=True, exist_ok=True)
+  return run_dir
+
+
+def _resumed_cfg(cfg: TrainCfg, run_dir: Path) -> TrainCfg:
+  """The stopped run's own config, with this call's budget and device, so a run can be extended."""
+  saved = from_dict(TrainCfg, json.loads((run_dir / "config.json").read_text()))
+  saved.runner.max_iterations, saved.runner.max_samples = cfg.runner.max_iterations, cfg.runner.max_samples
+  saved.device = cfg.device if cfg.device is not None else saved.env.device
+  saved.resume = cfg.resume
+  return cfg_lib.resolved(saved)
+
+
+def _truncate_metrics(path: Path, iteration: int) -> None:
+  # Lines written after the checkpoint belong to iterations that the resumed run repeats.
+  records = read_jsonl(path)
+  kept = [r for r in records if r["iteration"] <= iteration]
+  if len(kept) != len(records):
+    atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in kept))
+
+
+class _EpisodeReturns:
+  """Sums rewards per world and collects the returns of episodes that finish."""
+
+  def __init__(self, num_envs: int, device: torch.device | str):
+    self.current = torch.zeros(num_envs, device=device)
+    self.finished: list[torch.Tensor] = []
+
+  def add(self, rewards: torch.Tensor, dones: torch.Tensor) -> None:
+    self.current += rewards
+    self.finished.append(self.current[dones.bool()].clone())
+    self.current[dones.bool()] = 0.0
+
+  def pop(self) -> tuple[float | None, int]:
+    done = torch.cat(self.finished) if self.finished else torch.zeros(0)
+    self.finished = []
+    return (float(done.mean()) if done.numel() else None), int(done.numel())
+
+
+def _metrics_record(progress: Progress, dt: float, n: int, returns: tuple[float | None, int], step_reward: float, task_metrics: dict) -> dict:
+  tasks = {name: {"success": row["success"], "error": row["error"]} for name, row in task_metrics.items()}
+  mean = lambda key: sum(t[key] for t in tasks.values()) / len(tasks) if tasks else None  # noqa: E731
+  return {
+    "iteration": progress.iteration,
+    "samples": progress.samples,
+    "wall_time": round(progress.wall_time, 3),
+    "samples_per_s": round(n / dt, 1),
+    "mean_reward": returns[0],
+    "step_reward": step_reward,
+    "episodes": returns[1],
+    "mean_success": mean("success"),
+    "mean_error": mean("error"),
+    "tasks": tasks,
+  }
+
+
+def _progress_line(record: dict, total: int) -> str:
+  fmt = lambda v, spec: "—" if v is None else format(v, spec)  # noqa: E731
+  return (
+    f"it {record['iteration']}/{total}  samples {record['samples']}  {record['samples_per_s']:.0f} samples/s  "
+    f"return {fmt(record['mean_reward'], '.2f')}  success {fmt(record['mean_success'], '.3f')}  "
+    f"error {fmt(record['mean_error'], '.3f')}  t {record['wall_time']:.0f}s"
+  )
+
+
+def plot_curve(run_dir: str | Path) -> Path:
+  """Writes `curve.png`: mean and per-task success against environment samples, from metrics.jsonl."""
+  run_dir = Path(run_dir)
+  records = [r for r in read_jsonl(run_dir / METRICS) if r["mean_success"] is not None]
+  fig = Figure(figsize=(6, 4), layout="constrained")
+  ax = fig.subplots()
+  tasks = sorted({t for r in records for t in r["tasks"]})
+  for task in tasks:
+    points = [(r["samples"], r["tasks"][task]["success"]) for r in records if task in r["tasks"]]
+    ax.plot(*zip(*points), lw=0.6, alpha=0.4)
+  if records:
+    ax.plot([r["samples"] for r in records], [r["mean_success"] for r in records], color="black", lw=2, label="mean over tasks")
+    ax.legend(loc="upper left")
+  ax.set_xlabel("environment samples")
+  ax.set_ylabel("success")
+  ax.set_ylim(0, 1.05)
+  ax.set_title(f"{run_dir.name}: {len(tasks)} tasks")
+  return save_figure(fig, run_dir / "curve.png")
+
+
+Prior = Callable[[OnPolicyRunner, MyoDexEnv], None]
+
+
+def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
+  """Runs (or resumes) PPO as configured; returns the run directory, the final checkpoint and the counters.
+
+  `prior(runner, env)` is called on a fresh run before the first iteration (fine-tuning loads weights there).
+  """
+  cfg = cfg_lib.resolved(cfg)
+  resume_from = find_resume(cfg) if cfg.resume else None
+  if resume_from is not None:
+    run_dir = resume_from.parent
+    cfg = _resumed_cfg(cfg, run_dir)
+  else:
+    run_dir = _new_run_dir(cfg)
+    atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2))
+    atomic_write_text(run_dir / "versions.json", json.dumps(versions(), indent=2))
+  torch.manual_seed(cfg.seed)
+  env = MyoDexEnv(cfg.env)
+  vec_env = RslRlVecEnv(env, log_interval=cfg.runner.num_steps_per_env)
+  train_cfg = cfg_lib.rsl_rl_cfg(cfg)
+  # rsl-rl's Logger is left without a directory: its learn() would re-create the TensorBoard writer and save
+  # non-atomic checkpoints on every call, so this loop writes TensorBoard, metrics and checkpoints itself.
+  runner = OnPolicyRunner(vec_env, train_cfg, log_dir=None, device=str(env.device))
+  progress = Progress()
+  if resume_from is not None:
+    data = load_checkpoint(resume_from)
+    check_sizes(data["infos"], env.obs_dims, str(resume_from))
+    runner.load(str(resume_from), map_location=str(env.device))
+    progress = Progress(**{k: data["infos"][k] for k in ("iteration", "samples", "wall_time")})
+    _truncate_metrics(run_dir / METRICS, progress.iteration)
+    print(f"resuming {run_dir} at iteration {progress.iteration}, {progress.samples} samples")
+  elif prior is not None:
+    prior(runner, env)
+  total = cfg_lib.total_iterations(cfg)
+  n = cfg_lib.samples_per_iteration(cfg)
+  infos = lambda: checkpoint_infos(cfg, env, progress, train_cfg["actor"], train_cfg["obs_groups"])  # noqa: E731
+  writer = SummaryWriter(log_dir=str(run_dir), purge_step=progress.iteration + 1)
+  alg = runner.alg
+  alg.train_mode()
+  obs = vec_env.get_observations().to(runner.device)
+  returns = _EpisodeReturns(env.num_envs, runner.device)
+  checkpoint = resume_from or run_dir / LATEST
+  print(f"run {run_dir}: {env.num_envs} worlds × {cfg.runner.num_steps_per_env} steps = {n} samples/iteration, {total} iterations, {len(env.task_names)} tasks")
+  while progress.iteration < total:
+    start = time.time()
+    reward_sum = torch.zeros((), device=runner.device)
+    with torch.inference_mode():
+      for _ in range(cfg.runner.num_steps_per_env):
+        actions = alg.act(obs)
+        obs, rewards, dones, extras = vec_env.step(actions.to(vec_env.device))
+        check_nan(obs, rewards, dones)
+        obs, rewards, dones = obs.to(runner.device), rewards.to(runner.device), dones.to(runner.device)
+        alg.process_env_step(obs, rewards, dones, extras)
+        returns.add(rewards, dones)
+        reward_sum += rewards.mean()
+      alg.compute_returns(obs)
+    losses = alg.update()
+    dt = time.time() - start
+    progress.iteration += 1
+    progress.samples += n
+    progress.wall_time += dt
+    record = _metrics_record(progress, dt, n, returns.pop(), float(reward_sum) / cfg.runner.num_steps_per_env, vec_env.last_metrics)
+    append_jsonl(run_dir / METRICS, record)
+    _log_tensorboard(writer, progress.iteration, record, losses, alg, extras.get("log", {}))
+    print(_progress_line(record, total), flush=True)
+    if progress.iteration % cfg.runner.save_interval == 0 or progress.iteration == total:
+      checkpoint = save(runner, run_dir, progress.iteration, infos())
+  writer.close()
+  plot_curve(run_dir)
+  return RunResult(run_dir=run_dir, checkpoint=checkpoint, progress=progress)
+
+
+def save(runner: OnPolicyRunner, run_dir: Path, iteration: int, infos: dict) -> Path:
+  """Writes `model_<iteration>.pt` and `latest.pt` atomically in rsl-rl's checkpoint format."""
+  data = {**runner.alg.save(), "iter": iteration, "infos": infos}
+  path = atomic_save(data, run_dir / f"model_{iteration}.pt")
+  atomic_save(data, run_dir / LATEST)
+  return path
+
+
+def _log_tensorboard(writer: SummaryWriter, it: int, record: dict, losses: dict, alg, env_log: dict) -> None:
+  for key, value in losses.items():
+    writer.add_scalar(f"Loss/{key}", value, it)
+  writer.add_scalar("Loss/learning_rate", alg.learning_rate, it)
+  writer.add_scalar("Policy/mean_std", float(alg.get_policy().output_std.detach().mean()), it)
+  writer.add_scalar("Perf/samples_per_s", record["samples_per_s"], it)
+  writer.add_scalar("Perf/samples", record["samples"], it)
+  writer.add_scalar("Train/step_reward", record["step_reward"], it)
+  for key in ("mean_reward", "mean_success", "mean_error"):
+    if record[key] is not None and math.isfinite(record[key]):
+      writer.add_scalar(f"Train/{key}", record[key], it)
+      writer.add_scalar(f"Train/{key}_vs_samples", record[key], record["samples"])
+  for key, value in env_log.items():
+    writer.add_scalar(key.lstrip("/"), float(value), it)
+
+
+def env_cfg_from_infos(infos: dict, **overrides) -> EnvCfg:
+  """The environment a checkpoint was trained in, with `overrides` of top-level fields."""
+  return dataclasses.replace(from_dict(EnvCfg, infos["env"]), **overrides)

@@ -1,0 +1,225 @@
+"""Training scripts and library on tiny runs (CPU, MuJoCo C backend): checkpoints, metrics, resume, fine-tuning,
+distillation, evaluation and atomic checkpoint writes."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from myodex_warp.analysis.report import load_eval
+from myodex_warp.errors import MyoDexError
+from myodex_warp.training import finetune as finetune_lib
+from myodex_warp.training import runner as runner_lib
+from myodex_warp.training.config import PpoCfg, TrainCfg, cpu_preset, gpu_preset, paper_preset, parse_cli, samples_per_iteration
+from myodex_warp.training.distill import DistillCfg, distill
+from myodex_warp.training.evaluate import evaluate
+
+ROOT = Path(__file__).resolve().parents[1]
+TASKS = ("cup-drink1", "airplane-fly1")
+NUM_ENVS = 8
+STEPS = 8
+SAMPLES = NUM_ENVS * STEPS
+METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "tasks"}
+
+
+def tiny_args(log_root: Path, run_name: str, tasks: tuple[str, ...] = TASKS, iterations: int = 2) -> list[str]:
+  return [
+    "--device", "cpu",
+    "--env.tasks", *tasks,
+    "--env.num-envs", str(NUM_ENVS),
+    "--runner.num-steps-per-env", str(STEPS),
+    "--runner.max-samples", "0",
+    "--runner.max-iterations", str(iterations),
+    "--runner.log-root", str(log_root),
+    "--runner.run-name", run_name,
+  ]  # fmt: skip
+
+
+def script(name: str):
+  """Imports `train/<name>.py` as a module, to call its entry function in this process."""
+  spec = importlib.util.spec_from_file_location(f"train_{name}", ROOT / "train" / f"{name}.py")
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> Path:
+  return tmp_path_factory.mktemp("runs")
+
+
+@pytest.fixture(scope="module")
+def prior(runs) -> runner_lib.RunResult:
+  return script("multitask").main(tiny_args(runs, "prior"))
+
+
+@pytest.fixture(scope="module")
+def expert(runs) -> runner_lib.RunResult:
+  return script("single_task").main(tiny_args(runs, "expert", tasks=("cup-drink1",)))
+
+
+def test_presets_map_table_a1():
+  paper = paper_preset(TASKS)
+  assert samples_per_iteration(paper) == 4096
+  assert samples_per_iteration(paper) // paper.ppo.num_mini_batches == 256
+  assert (paper.ppo.gamma, paper.ppo.lam, paper.ppo.clip_param, paper.ppo.learning_rate) == (0.95, 0.95, 0.2, 1e-5)
+  assert paper.ppo.init_noise_std == pytest.approx(math.exp(-1.6), abs=2e-3)
+  assert samples_per_iteration(gpu_preset(TASKS)) == 4096 * 24
+  assert cpu_preset(TASKS).ppo is not cpu_preset(TASKS).ppo
+
+
+def test_cli_overrides_and_errors():
+  cfg = parse_cli(TASKS, "prior", ["--preset", "paper", "--env.num-envs", "4096", "--device", "cuda"])
+  assert cfg.env.num_envs == 4096 and cfg.device == "cuda" and cfg.ppo.learning_rate == 1e-5
+  with pytest.raises(MyoDexError, match="preset 'fast'.*cpu, gpu, paper"):
+    parse_cli(TASKS, "prior", ["--preset", "fast"])
+  with pytest.raises(MyoDexError, match="num_mini_batches is 4096"):
+    runner_lib.train(TrainCfg(ppo=PpoCfg(num_mini_batches=4096), device="cpu"))
+
+
+def test_multitask_writes_run_and_resumes(prior, runs):
+  run_dir = prior.run_dir
+  for name in ("config.json", "versions.json", "latest.pt", "model_2.pt", "curve.png", "metrics.jsonl"):
+    assert (run_dir / name).is_file(), name
+  assert list(run_dir.glob("events.out.tfevents.*"))
+  versions = json.loads((run_dir / "versions.json").read_text())
+  assert {"python", "torch", "mujoco", "mujoco_warp", "warp", "rsl_rl", "git"} <= set(versions)
+  records = runner_lib.read_jsonl(run_dir / "metrics.jsonl")
+  assert [r["iteration"] for r in records] == [1, 2]
+  assert [r["samples"] for r in records] == [SAMPLES, 2 * SAMPLES]
+  assert all(set(r) == METRIC_KEYS for r in records)
+  assert set(records[-1]["tasks"]) <= set(TASKS)
+  data = runner_lib.load_checkpoint(run_dir / "latest.pt")
+  assert data["iter"] == 2 and (data["infos"]["iteration"], data["infos"]["samples"]) == (2, 2 * SAMPLES)
+  assert data["infos"]["kind"] == "prior" and data["infos"]["tasks"] == list(TASKS)
+
+  # A resumed run continues in the same directory up to the new budget, with its counters intact.
+  resumed = script("multitask").main(tiny_args(runs, "prior", iterations=4) + ["--resume", str(run_dir)])
+  assert resumed.run_dir == run_dir
+  assert (resumed.progress.iteration, resumed.progress.samples) == (4, 4 * SAMPLES)
+  records = runner_lib.read_jsonl(run_dir / "metrics.jsonl")
+  assert [r["iteration"] for r in records] == [1, 2, 3, 4]
+  assert [r["samples"] for r in records] == [SAMPLES * i for i in (1, 2, 3, 4)]
+  data = runner_lib.load_checkpoint(run_dir / "latest.pt")
+  assert (data["iter"], data["infos"]["samples"]) == (4, 4 * SAMPLES)
+  assert (run_dir / "model_4.pt").is_file()
+
+
+def test_existing_run_needs_resume(prior, runs):
+  with pytest.raises(MyoDexError, match="already holds a run"):
+    script("multitask").main(tiny_args(runs, "prior"))
+
+
+def test_single_task_expert(expert):
+  data = runner_lib.load_checkpoint(expert.checkpoint)
+  assert data["infos"]["kind"] == "expert" and data["infos"]["tasks"] == ["cup-drink1"]
+  assert len(runner_lib.read_jsonl(expert.run_dir / "metrics.jsonl")) == 2
+
+
+def test_finetune_starts_from_prior(prior, runs, monkeypatch):
+  prior_ckpt = prior.run_dir / "model_2.pt"
+  expected = runner_lib.load_checkpoint(prior_ckpt)
+  loaded = {}
+  load_prior = finetune_lib.load_prior
+
+  def recording_load_prior(path):
+    apply = load_prior(path)
+
+    def record(runner, env):
+      apply(runner, env)
+      loaded["actor"] = {k: v.clone() for k, v in runner.alg.actor.state_dict().items()}
+      loaded["critic"] = {k: v.clone() for k, v in runner.alg.critic.state_dict().items()}
+
+    return record
+
+  monkeypatch.setattr(finetune_lib, "load_prior", recording_load_prior)
+  args = tiny_args(runs, "finetune", tasks=("airplane-lift",)) + ["--prior", str(prior_ckpt), "--budgets", "64", "100000"]
+  result, summary = script("finetune").main(args)
+  for part in ("actor", "critic"):
+    state = expected[f"{part}_state_dict"]
+    assert set(loaded[part]) == set(state)
+    assert any("obs_normalizer" in k for k in state)
+    for key, tensor in state.items():
+      assert torch.equal(loaded[part][key], tensor), f"{part}.{key}"
+  saved = json.loads((result.run_dir / "finetune.json").read_text())
+  assert saved == summary and saved["task"] == "airplane-lift" and saved["prior"] == str(prior_ckpt)
+  assert set(saved["success_at"]) == {"64", "100000"} and saved["success_at"]["100000"] is None
+  assert saved["final"]["iteration"] == 2 and saved["final"]["samples"] == 2 * SAMPLES
+  assert runner_lib.load_checkpoint(result.checkpoint)["infos"]["kind"] == "finetune"
+
+
+def test_solve_summary_finds_first_solved_iteration():
+  records = [{"iteration": i, "samples": 10 * i, "mean_success": s} for i, s in enumerate([None, 0.5, 0.85, 0.7, 0.9], 1)]
+  summary = finetune_lib.solve_summary(records, (25, 1000), 0.8)
+  assert summary["solved_at"] == {"iteration": 3, "samples": 30}
+  assert summary["success_at"] == {"25": 0.85, "1000": None}
+
+
+def test_finetune_rejects_mismatched_checkpoint(prior, runs, tmp_path):
+  data = runner_lib.load_checkpoint(prior.checkpoint)
+  data["infos"]["obs_dims"] = {"policy": 100, "critic": 100}
+  bad = runner_lib.atomic_save(data, tmp_path / "bad.pt")
+  args = tiny_args(runs, "mismatch", tasks=("airplane-lift",)) + ["--prior", str(bad)]
+  with pytest.raises(MyoDexError, match=r"size 100 but the environment's has \d+"):
+    script("finetune").main(args)
+
+
+def test_distillation_lowers_imitation_loss(expert, tmp_path):
+  out = tmp_path / "student"
+  args = ["--experts", str(expert.checkpoint), "--pairs-per-expert", "512", "--num-envs", "8", "--epochs", "4", "--batch-size", "64"]
+  path, losses = script("distill").main(args + ["--hidden-dims", "64", "32", "--out", str(out)])
+  assert len(losses) == 5 and losses[-1] < losses[0]
+  data = runner_lib.load_checkpoint(path)
+  assert data["infos"]["kind"] == "student" and "critic_state_dict" not in data
+  assert json.loads((out / "distill.json").read_text())["losses"] == losses
+  docs = evaluate(path, episodes=1, out_dir=tmp_path / "eval")
+  assert load_eval(tmp_path / "eval" / "student_noise0mm.json")["kind"] == "student"
+  assert docs[0.0]["samples"] == 512
+
+
+def test_distill_needs_experts(tmp_path):
+  with pytest.raises(MyoDexError, match="at least one expert"):
+    distill(DistillCfg(out=str(tmp_path)))
+
+
+def test_evaluate_writes_eval_documents(prior, tmp_path):
+  docs = evaluate(prior.checkpoint, episodes=2, noise_mm=(0.0, 20.0), label="MyoDex-2", out_dir=tmp_path)
+  assert set(docs) == {0.0, 20.0}
+  for level in (0, 20):
+    doc = load_eval(tmp_path / f"MyoDex-2_noise{level}mm.json")
+    assert doc["kind"] == "prior" and doc["noise_mm"] == level and set(doc["tasks"]) == set(TASKS)
+    assert doc["mean"]["num_tasks"] == 2 and all(t["episodes"] >= 2 for t in doc["tasks"].values())
+    assert doc["iterations"] == runner_lib.load_checkpoint(prior.checkpoint)["infos"]["iteration"]
+
+
+def test_interrupted_checkpoint_write_keeps_last_good(tmp_path, monkeypatch):
+  path = runner_lib.atomic_save({"iter": 1}, tmp_path / "latest.pt")
+  real_save = torch.save
+
+  def dying_save(obj, f):
+    f.write(b"partial checkpoint")
+    raise KeyboardInterrupt("killed mid-write")
+
+  monkeypatch.setattr(torch, "save", dying_save)
+  with pytest.raises(KeyboardInterrupt):
+    runner_lib.atomic_save({"iter": 2}, path)
+  monkeypatch.setattr(torch, "save", real_save)
+  assert torch.load(path)["iter"] == 1
+  assert [p.name for p in tmp_path.iterdir()] == ["latest.pt"]
+
+
+def test_multitask_script_subprocess(tmp_path):
+  args = tiny_args(tmp_path, "smoke", tasks=("cup-drink1",), iterations=1)
+  out = subprocess.run([sys.executable, "train/multitask.py", *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+  assert out.returncode == 0, out.stderr[-2000:]
+  assert "it 1/1" in out.stdout
+  assert (tmp_path / "smoke" / "latest.pt").is_file()
+  bad = subprocess.run([sys.executable, "train/multitask.py", "--preset", "fast"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+  assert bad.returncode == 1 and bad.stderr.strip().startswith("error: unknown preset 'fast'")
