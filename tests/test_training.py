@@ -17,7 +17,7 @@ from myodex_warp.analysis.report import load_eval
 from myodex_warp.errors import MyoDexError
 from myodex_warp.training import finetune as finetune_lib
 from myodex_warp.training import runner as runner_lib
-from myodex_warp.training.config import PpoCfg, TrainCfg, cpu_preset, gpu_preset, paper_preset, parse_cli, samples_per_iteration
+from myodex_warp.training.config import TrainCfg, check, cpu_preset, gpu_preset, paper_preset, parse_cli, samples_per_iteration
 from myodex_warp.training.distill import DistillCfg, distill
 from myodex_warp.training.evaluate import evaluate
 
@@ -80,8 +80,12 @@ def test_cli_overrides_and_errors():
   assert cfg.env.num_envs == 4096 and cfg.device == "cuda" and cfg.ppo.learning_rate == 1e-5
   with pytest.raises(MyoDexError, match="preset 'fast'.*cpu, gpu, paper"):
     parse_cli(TASKS, "prior", ["--preset", "fast"])
-  with pytest.raises(MyoDexError, match="num_mini_batches is 4096"):
-    runner_lib.train(TrainCfg(ppo=PpoCfg(num_mini_batches=4096), device="cpu"))
+  too_many = cpu_preset(TASKS)
+  too_many.ppo.num_mini_batches = 10**6
+  with pytest.raises(MyoDexError, match="num_mini_batches is 1000000"):
+    check(too_many)
+  with pytest.raises(MyoDexError, match="run kind 'teacher'"):
+    check(TrainCfg(kind="teacher"))
 
 
 def test_multitask_writes_run_and_resumes(prior, runs):

@@ -45,10 +45,13 @@ def make_policy(env: MyoDexEnv, policy: str, actions: str | None = None, seed: i
     generator = torch.Generator(device=env.device).manual_seed(seed)
     return lambda _obs: torch.rand(n, NU, generator=generator, device=env.device) * 2.0 - 1.0
   if Path(policy).suffix == ".pt":
-    from myodex_warp.training.policy import load_actor
+    from tensordict import TensorDict
 
-    actor = load_actor(policy, env)
-    return lambda obs: actor(obs)
+    from myodex_warp.training.evaluate import load_policy
+    from myodex_warp.training.runner import load_checkpoint
+
+    actor = load_policy(load_checkpoint(policy), env, policy)
+    return lambda obs: actor(TensorDict(obs, batch_size=[n], device=env.device))
   raise MyoDexError(f"unknown policy {policy!r}; accepted: zero, random, or a checkpoint file (.pt)")
 
 

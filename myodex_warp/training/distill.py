@@ -76,7 +76,9 @@ def distill(cfg: DistillCfg) -> tuple[Path, list[float]]:
   if not cfg.experts:
     raise MyoDexError("distillation needs at least one expert checkpoint (--experts runs/a/latest.pt runs/b/latest.pt)")
   if cfg.pairs_per_expert < 1 or cfg.batch_size < 1 or cfg.epochs < 1:
-    raise MyoDexError(f"pairs_per_expert {cfg.pairs_per_expert}, batch_size {cfg.batch_size} and epochs {cfg.epochs} must be positive")
+    raise MyoDexError(
+      f"pairs_per_expert {cfg.pairs_per_expert}, batch_size {cfg.batch_size} and epochs {cfg.epochs} must be positive"
+    )
   torch.manual_seed(cfg.seed)
   sets = [collect(path, cfg.pairs_per_expert, cfg.num_envs, cfg.device) for path in cfg.experts]
   dims = {int(o.shape[-1]) for o, _, _ in sets}

@@ -9,6 +9,8 @@ evaluation is made per noise level on the observed object position. The result i
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import json
 import re
 from collections.abc import Sequence
@@ -35,13 +37,14 @@ def load_policy(data: dict, env: MyoDexEnv, where: str) -> MLPModel:
 
 def run_episodes(env: MyoDexEnv, actor: MLPModel) -> dict[str, dict[str, float]]:
   """Resets every world, runs `episode_length` deterministic steps; per-task metrics of the finished episodes."""
-  vec = RslRlVecEnv(env)
+  # The adapter reports (and so clears) the episode metrics once every `log_interval` steps: once, at the end.
+  vec = RslRlVecEnv(env, log_interval=env.cfg.episode_length)
   obs = vec.reset()
   env.pop_metrics()
   with torch.inference_mode():
     for _ in range(env.cfg.episode_length):
       obs, _, _, _ = vec.step(actor(obs))
-  return env.pop_metrics()
+  return vec.last_metrics
 
 
 def eval_document(checkpoint: str, infos: dict, kind: str, label: str, episodes: int, noise_mm: float, metrics: dict) -> dict:
@@ -116,3 +119,24 @@ def evaluate(
     atomic_write_text(out_dir / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', label)}_noise{level:g}mm.json", json.dumps(doc, indent=2))
     docs[float(level)] = doc
   return docs
+
+
+@dataclass
+class EvalArgs:
+  """Evaluate a checkpoint's deterministic policy: success, error, orientation and solved per task."""
+
+  checkpoint: str
+  tasks: tuple[str, ...] = ()
+  """Tasks or splits (default: the tasks the checkpoint was trained on)."""
+  episodes: int = 10
+  noise_mm: tuple[float, ...] = (0.0,)
+  """Observation noise levels on the object position (mm); one evaluation each."""
+  device: str = "cpu"
+  kind: str = ""
+  label: str = ""
+  json: str = "eval"
+  """Directory that receives one eval JSON file per noise level."""
+
+
+def main(args: EvalArgs) -> dict[float, dict]:
+  return evaluate(args.checkpoint, args.tasks, args.episodes, args.noise_mm, args.device, args.kind, args.label, args.json)

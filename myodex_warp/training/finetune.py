@@ -22,7 +22,16 @@ from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.tasks import registry
 from myodex_warp.training.config import TrainCfg
-from myodex_warp.training.runner import METRICS, Prior, RunResult, atomic_write_text, check_sizes, load_checkpoint, read_jsonl, train
+from myodex_warp.training.runner import (
+  METRICS,
+  Prior,
+  RunResult,
+  atomic_write_text,
+  check_sizes,
+  load_checkpoint,
+  read_jsonl,
+  train,
+)
 
 PAPER_ITERATION = 4096
 """Samples per iteration of the paper, to express its budgets of 1k, 2k and 3k iterations in samples."""
@@ -80,6 +89,7 @@ def finetune(cfg: FinetuneCfg) -> tuple[RunResult, dict]:
   if len(tasks) != 1:
     raise MyoDexError(f"fine-tuning takes one task; env.tasks {list(cfg.env.tasks)} names {len(tasks)}")
   result = train(cfg, prior=load_prior(cfg.prior) if cfg.prior else None)
-  summary = {"prior": cfg.prior, "task": tasks[0].name, **solve_summary(read_jsonl(result.run_dir / METRICS), tuple(cfg.budgets), cfg.solve_success)}
+  records = read_jsonl(result.run_dir / METRICS)
+  summary = {"prior": cfg.prior, "task": tasks[0].name, **solve_summary(records, tuple(cfg.budgets), cfg.solve_success)}
   atomic_write_text(result.run_dir / "finetune.json", json.dumps(summary, indent=2))
   return result, summary

@@ -224,7 +224,9 @@ def find_resume(cfg: TrainCfg) -> Path:
   path = Path(cfg.resume)
   path = path / LATEST if path.is_dir() else path
   if not path.is_file():
-    raise MyoDexError(f"resume {cfg.resume!r}: no such checkpoint or run directory; accepted: latest, a run directory, a .pt file")
+    raise MyoDexError(
+      f"resume {cfg.resume!r}: no such checkpoint or run directory; accepted: latest, a run directory, a .pt file"
+    )
   return path
 
 
@@ -272,7 +274,9 @@ class _EpisodeReturns:
     return (float(done.mean()) if done.numel() else None), int(done.numel())
 
 
-def _metrics_record(progress: Progress, dt: float, n: int, returns: tuple[float | None, int], step_reward: float, task_metrics: dict) -> dict:
+def _metrics_record(
+  progress: Progress, dt: float, n: int, returns: tuple[float | None, int], step_reward: float, task_metrics: dict
+) -> dict:
   tasks = {name: {"success": row["success"], "error": row["error"]} for name, row in task_metrics.items()}
   mean = lambda key: sum(t[key] for t in tasks.values()) / len(tasks) if tasks else None  # noqa: E731
   return {
@@ -361,7 +365,10 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
   obs = vec_env.get_observations().to(runner.device)
   returns = _EpisodeReturns(env.num_envs, runner.device)
   checkpoint = resume_from or run_dir / LATEST
-  print(f"run {run_dir}: {env.num_envs} worlds × {cfg.runner.num_steps_per_env} steps = {n} samples/iteration, {total} iterations, {len(env.task_names)} tasks")
+  print(
+    f"run {run_dir}: {env.num_envs} worlds × {cfg.runner.num_steps_per_env} steps = {n} samples/iteration, "
+    f"{total} iterations, {len(env.task_names)} tasks"
+  )
   while progress.iteration < total:
     start = time.time()
     reward_sum = torch.zeros((), device=runner.device)
@@ -380,7 +387,8 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
     progress.iteration += 1
     progress.samples += n
     progress.wall_time += dt
-    record = _metrics_record(progress, dt, n, returns.pop(), float(reward_sum) / cfg.runner.num_steps_per_env, vec_env.last_metrics)
+    step_reward = float(reward_sum) / cfg.runner.num_steps_per_env
+    record = _metrics_record(progress, dt, n, returns.pop(), step_reward, vec_env.last_metrics)
     append_jsonl(run_dir / METRICS, record)
     _log_tensorboard(writer, progress.iteration, record, losses, alg, extras.get("log", {}))
     print(_progress_line(record, total), flush=True)
