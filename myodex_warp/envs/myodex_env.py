@@ -104,7 +104,9 @@ class MyoDexEnv:
     self.nonfinite_total = torch.zeros((), device=self.device)
     self._generator = torch.Generator(device=self.device)
     self._generator.manual_seed(cfg.seed)
-    self._zero_qvel = torch.zeros(self.num_envs, self.model.nv, device=self.device)
+    # Each world's pre-grasp, on the physics backend's device, gathered once rather than at every reset.
+    self._qpos_init = self.table.qpos_init[self.world_task].to(physics_device)
+    self._qvel_init = torch.zeros(self.num_envs, self.model.nv, device=physics_device)
     self.reset()
 
   # Observations ---------------------------------------------------------------------------------------------
@@ -152,8 +154,7 @@ class MyoDexEnv:
     return self.obs
 
   def _reset_worlds(self, mask: torch.Tensor) -> None:
-    qpos = self.table.qpos_init[self.world_task]
-    self.physics.set_state(mask.to(self.physics.qpos.device), qpos.to(self.physics.qpos.device), self._zero_qvel.to(self.physics.qpos.device))
+    self.physics.set_state(mask.to(self._qpos_init.device), self._qpos_init, self._qvel_init)
     self.step_count = torch.where(mask, torch.zeros_like(self.step_count), self.step_count)
 
   def step(self, actions: torch.Tensor) -> StepResult:

@@ -28,6 +28,7 @@ after it. `make_physics` picks the backend that `PhysicsCfg.backend` asks for.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
 import warnings
 from concurrent.futures import ThreadPoolExecutor
@@ -110,9 +111,11 @@ class WarpPhysics:
     self.cfg = cfg
     self.device = device
     self.nworld = mixed.nworld
-    self.model_host = mixed.model
     if cfg.ccd_iterations is not None:
+      # A copy keeps the caller's mixed model unchanged, as MujocoPhysics keeps its reference scenes.
+      mixed = dataclasses.replace(mixed, model=copy.copy(mixed.model))
       mixed.model.opt.ccd_iterations = cfg.ccd_iterations
+    self.model_host = mixed.model
     wp.config.quiet = True
     wp.init()
     self._wp_device = wp.get_device(device)
@@ -168,8 +171,7 @@ class WarpPhysics:
       value = value.to(target.dtype) if isinstance(value, torch.Tensor) else torch.zeros((), dtype=target.dtype, device=target.device)
       target.copy_(torch.where(mask[:, None], value, target))
     self.time.copy_(torch.where(mask, torch.zeros_like(self.time), self.time))
-    with self._wp.ScopedDevice(self._wp_device):
-      self._mjw.kinematics(self.m, self.d)
+    self.forward()
 
   def forward(self) -> None:
     """Recomputes the kinematics of the current qpos of every world."""
@@ -196,14 +198,6 @@ class WarpPhysics:
         f"(now {self.cfg.nconmax} per world), --physics.njmax (now {self.cfg.njmax}) or --physics.naccdmax"
       )
     return out
-
-
-def mujoco_forward(model: mujoco.MjModel, qpos: np.ndarray) -> mujoco.MjData:
-  """An MjData at `qpos` after `mj_forward`, for checks against MuJoCo C."""
-  data = mujoco.MjData(model)
-  data.qpos[:] = qpos
-  mujoco.mj_forward(model, data)
-  return data
 
 
 # MjData fields the mirrors hold (time aside, a scalar of MjData): those read into MjData before a step and

@@ -11,7 +11,6 @@ from __future__ import annotations
 import copy
 import functools
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import mujoco
 import numpy as np
 
 from myodex_warp.errors import MyoDexError
+from myodex_warp.files import atomic_write_text
 from myodex_warp.sim import assets
 from myodex_warp.tasks import registry
 from myodex_warp.tasks.reference import NROBOT, Reference, load_reference, pregrasp_qpos
@@ -52,10 +52,7 @@ def scene_path(obj: str, cache: str | os.PathLike | None = None) -> Path:
   path = directory / f"myodex_{obj}.xml"
   text = SCENE_TEMPLATE.read_text().replace("{object}", obj)
   if not path.exists() or path.read_text() != text:
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".myodex_{obj}.", suffix=".xml")
-    with os.fdopen(fd, "w") as f:
-      f.write(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, text)
   return path
 
 

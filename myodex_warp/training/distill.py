@@ -22,8 +22,9 @@ from tensordict import TensorDict
 from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.envs.rsl_rl import RslRlVecEnv
 from myodex_warp.errors import MyoDexError
+from myodex_warp.files import atomic_write_text
 from myodex_warp.training.evaluate import load_policy
-from myodex_warp.training.runner import atomic_save, atomic_write_text, build_actor, env_cfg_from_infos, load_checkpoint
+from myodex_warp.training.runner import atomic_save, build_actor, env_cfg_from_infos, load_checkpoint
 
 
 @dataclass

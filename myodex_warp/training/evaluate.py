@@ -23,8 +23,9 @@ from myodex_warp.analysis.report import EVAL_FORMAT, KINDS, SOLVED_SUCCESS
 from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.envs.rsl_rl import RslRlVecEnv
 from myodex_warp.errors import MyoDexError, unknown_value
+from myodex_warp.files import atomic_write_text
 from myodex_warp.tasks import registry
-from myodex_warp.training.runner import atomic_write_text, build_actor, check_sizes, env_cfg_from_infos, load_checkpoint
+from myodex_warp.training.runner import build_actor, check_sizes, env_cfg_from_infos, load_checkpoint
 
 def load_policy(data: dict, env: MyoDexEnv, where: str) -> MLPModel:
   """The checkpoint's actor in eval mode; its deterministic output is the Gaussian's mean."""

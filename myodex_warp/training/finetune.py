@@ -20,13 +20,13 @@ from rsl_rl.runners import OnPolicyRunner
 
 from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.errors import MyoDexError
+from myodex_warp.files import atomic_write_text
 from myodex_warp.tasks import registry
 from myodex_warp.training.config import TrainCfg
 from myodex_warp.training.runner import (
   METRICS,
   Prior,
   RunResult,
-  atomic_write_text,
   check_sizes,
   load_checkpoint,
   read_jsonl,

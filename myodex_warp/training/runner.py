@@ -47,6 +47,7 @@ from myodex_warp.envs.config import EnvCfg
 from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 from myodex_warp.envs.rsl_rl import RslRlVecEnv
 from myodex_warp.errors import MyoDexError
+from myodex_warp.files import atomic_write, atomic_write_text
 from myodex_warp.training import config as cfg_lib
 from myodex_warp.training.config import TrainCfg
 
@@ -75,40 +76,8 @@ class RunResult:
 
 
 def atomic_save(obj: object, path: str | Path) -> Path:
-  """`torch.save` to a temporary file in the same directory, fsync, then rename over `path`.
-
-  The rename is atomic, so `path` holds either the previous complete file or the new one, never a partial write.
-  """
-  path = Path(path)
-  tmp = path.with_name(f".{path.name}.tmp")
-  try:
-    with open(tmp, "wb") as f:
-      torch.save(obj, f)
-      f.flush()
-      os.fsync(f.fileno())
-    os.replace(tmp, path)
-  finally:
-    tmp.unlink(missing_ok=True)
-  _fsync_dir(path.parent)
-  return path
-
-
-def _fsync_dir(directory: Path) -> None:
-  # The rename is durable only once the directory entry is on disk too.
-  fd = os.open(directory, os.O_RDONLY)
-  try:
-    os.fsync(fd)
-  finally:
-    os.close(fd)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-  tmp = path.with_name(f".{path.name}.tmp")
-  with open(tmp, "w") as f:
-    f.write(text)
-    f.flush()
-    os.fsync(f.fileno())
-  os.replace(tmp, path)
+  """`torch.save` to `path` atomically: it holds the previous complete checkpoint or the new one."""
+  return atomic_write(path, lambda f: torch.save(obj, f))
 
 
 def append_jsonl(path: Path, record: dict) -> None:
