@@ -44,6 +44,8 @@ class BenchArgs:
   """Timed control steps per measurement (after warm-up)."""
   warmup: int = 3
   rollout_baseline: bool = True
+  train_iterations: int = 0
+  """PPO iterations to time per batch (gpu preset, 24 steps per world; the first is warm-up); 0 skips."""
   out: str = "bench.json"
   nconmax: int = 160
   njmax: int = 600
@@ -118,6 +120,30 @@ def bench_rollout(tasks: str, nworld: int, args: BenchArgs) -> dict:
   return {"tasks": tasks, "nworld": nworld, "backend": "rollout", "nthread": nthread, "env_steps_per_s": nworld * args.steps / seconds}
 
 
+def bench_train(tasks: str, nworld: int, device: str, args: BenchArgs) -> dict:
+  """PPO training samples/s (collection and update) with the gpu preset's algorithm at `nworld` worlds."""
+  import tempfile
+
+  from myodex_warp.training.config import gpu_preset
+  from myodex_warp.training.runner import METRICS, read_jsonl, train
+
+  cfg = gpu_preset((tasks,))
+  cfg.device = device
+  cfg.env.num_envs = nworld
+  cfg.env.physics = PhysicsCfg(nconmax=args.nconmax, njmax=args.njmax)
+  cfg.runner.max_samples = 0
+  cfg.runner.max_iterations = args.train_iterations + 1
+  cfg.runner.save_interval = cfg.runner.max_iterations
+  with tempfile.TemporaryDirectory() as tmp:
+    cfg.runner.log_root = tmp
+    cfg.runner.run_name = "bench"
+    result = train(cfg)
+    records = read_jsonl(result.run_dir / METRICS)[1:]
+  per_iteration = cfg.env.num_envs * cfg.runner.num_steps_per_env
+  seconds = sum(per_iteration / r["samples_per_s"] for r in records)
+  return {"tasks": tasks, "nworld": nworld, "backend": "train", "env_steps_per_s": per_iteration * len(records) / seconds, "iterations": len(records)}
+
+
 def machine_info(device: str) -> dict:
   import mujoco
   import warp as wp
@@ -141,6 +167,9 @@ def main(args: BenchArgs) -> dict:
     for n in sizes:
       for backend in backends:
         rows.append(bench_env(tasks, n, device, backend, args))
+        _print_row(rows[-1])
+      if args.train_iterations > 0:
+        rows.append(bench_train(tasks, n, device, args))
         _print_row(rows[-1])
       if args.rollout_baseline:
         rows.append(bench_rollout(tasks, n, args))

@@ -38,7 +38,7 @@ import torch
 from matplotlib.figure import Figure
 from rsl_rl.models import MLPModel
 from rsl_rl.runners import OnPolicyRunner
-from rsl_rl.utils import check_nan, resolve_class
+from rsl_rl.utils import resolve_class
 from tensordict import TensorDict
 from torch.utils.tensorboard import SummaryWriter
 
@@ -226,21 +226,30 @@ def _truncate_metrics(path: Path, iteration: int) -> None:
 
 
 class _EpisodeReturns:
-  """Sums rewards per world and collects the returns of episodes that finish."""
+  """Sums rewards per world and the returns of the episodes that finish, on the device: no step synchronises."""
 
   def __init__(self, num_envs: int, device: torch.device | str):
     self.current = torch.zeros(num_envs, device=device)
-    self.finished: list[torch.Tensor] = []
+    self.total = torch.zeros((), device=device)
+    self.count = torch.zeros((), device=device)
 
   def add(self, rewards: torch.Tensor, dones: torch.Tensor) -> None:
     self.current += rewards
-    self.finished.append(self.current[dones.bool()].clone())
-    self.current[dones.bool()] = 0.0
+    done = dones.to(self.current.dtype)
+    self.total += (self.current * done).sum()
+    self.count += done.sum()
+    self.current *= 1.0 - done
 
   def pop(self) -> tuple[float | None, int]:
-    done = torch.cat(self.finished) if self.finished else torch.zeros(0)
-    self.finished = []
-    return (float(done.mean()) if done.numel() else None), int(done.numel())
+    total, count = float(self.total), int(self.count)
+    self.total.zero_()
+    self.count.zero_()
+    return (total / count if count else None), count
+
+
+def _has_nan(obs: TensorDict, rewards: torch.Tensor) -> torch.Tensor:
+  """A device bool: whether any observation group or reward holds NaN."""
+  return torch.stack([torch.isnan(t).any() for t in obs.values()] + [torch.isnan(rewards).any()]).any()
 
 
 def _metrics_record(
@@ -341,16 +350,21 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
   while progress.iteration < total:
     start = time.time()
     reward_sum = torch.zeros((), device=runner.device)
+    nan_seen = torch.zeros((), dtype=torch.bool, device=runner.device)
     with torch.inference_mode():
       for _ in range(cfg.runner.num_steps_per_env):
         actions = alg.act(obs)
         obs, rewards, dones, extras = vec_env.step(actions.to(vec_env.device))
-        check_nan(obs, rewards, dones)
+        nan_seen |= _has_nan(obs, rewards)
         obs, rewards, dones = obs.to(runner.device), rewards.to(runner.device), dones.to(runner.device)
         alg.process_env_step(obs, rewards, dones, extras)
         returns.add(rewards, dones)
         reward_sum += rewards.mean()
       alg.compute_returns(obs)
+    # Checked once per iteration rather than per step, so collection never waits on the device; the env
+    # already replaces non-finite worlds, so this guards the terms themselves.
+    if bool(nan_seen):
+      raise MyoDexError(f"the environment returned NaN observations or rewards in iteration {progress.iteration + 1}")
     losses = alg.update()
     dt = time.time() - start
     progress.iteration += 1
