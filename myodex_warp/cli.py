@@ -5,8 +5,10 @@
   myodex info TASK [--json]                    dimensions of a task's model
   myodex rollout --task T ... --out F.npz      run a policy, record reward terms, qpos, errors, dones
   myodex export-usd --task T ... --out F.usd   a rollout as a USD stage
-  myodex eval --checkpoint C ... --json OUT    success, error and orientation per task
-  myodex synergy / noise / report              the paper's analyses
+  myodex eval --checkpoint C ... --json OUT    success, error and orientation per task (--noise-mm 0,10,...)
+  myodex synergy --checkpoint C... --out DIR   muscle synergies of rollouts: VAF and shared synergies
+  myodex noise --evals F... --out F.png        success against observation noise
+  myodex report --runs DIR... --out F.md       Markdown tables of evaluations beside the paper's, with figures
   myodex bench                                 throughput of physics, env and training
 
 Every command's flags come from a dataclass through tyro (`myodex COMMAND --help`). Bad input ends with one

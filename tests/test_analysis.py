@@ -264,6 +264,20 @@ def test_report_main_without_baselines_shows_dashes(tmp_path, eval_files):
   assert not any(line.startswith("| Task |") and "Expert" in line for line in lines)
 
 
+def test_report_from_a_run_directory_finds_evals_and_figures(tmp_path, eval_files):
+  (tmp_path / "config.json").write_text(json.dumps({"format": "other"}))
+  (tmp_path / "notes.json").write_text("not JSON")
+  figure = tmp_path / "synergy" / "vaf.png"
+  figure.parent.mkdir()
+  figure.write_bytes(b"\x89PNG\r\n\x1a\n")
+  tables = lambda path: path.read_text().split("## Table 1")[1].split("## Figures")[0].strip()  # noqa: E731
+  by_files = report.make_report(eval_files, tmp_path / "files.md")
+  # A file both named and found under the run is reported once.
+  by_run = report.main(report.ReportArgs(runs=(tmp_path,), evals=(eval_files[0],), out=tmp_path / "run.md"))
+  assert tables(by_run) == tables(by_files)
+  assert "![vaf](synergy/vaf.png)" in by_run.read_text().splitlines()
+
+
 def test_report_rejects_a_task_reported_twice(tmp_path, eval_files):
   again = _write(tmp_path, "again.json", _eval("expert", "expert-mouse-2", {"mouse-lift": _task(0.7)}))
   with pytest.raises(MyoDexError, match="expert_mouse.json.*again.json"):

@@ -3,7 +3,6 @@ distillation, evaluation and atomic checkpoint writes."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -20,44 +19,9 @@ from myodex_warp.training import runner as runner_lib
 from myodex_warp.training.config import TrainCfg, check, cpu_preset, gpu_preset, paper_preset, parse_cli, samples_per_iteration
 from myodex_warp.training.distill import DistillCfg, distill
 from myodex_warp.training.evaluate import evaluate
+from tiny_runs import ROOT, SAMPLES, TASKS, script, tiny_args
 
-ROOT = Path(__file__).resolve().parents[1]
-TASKS = ("cup-drink1", "airplane-fly1")
-NUM_ENVS = 8
-STEPS = 8
-SAMPLES = NUM_ENVS * STEPS
 METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "tasks"}
-
-
-def tiny_args(log_root: Path, run_name: str, tasks: tuple[str, ...] = TASKS, iterations: int = 2) -> list[str]:
-  return [
-    "--device", "cpu",
-    "--env.tasks", *tasks,
-    "--env.num-envs", str(NUM_ENVS),
-    "--runner.num-steps-per-env", str(STEPS),
-    "--runner.max-samples", "0",
-    "--runner.max-iterations", str(iterations),
-    "--runner.log-root", str(log_root),
-    "--runner.run-name", run_name,
-  ]  # fmt: skip
-
-
-def script(name: str):
-  """Imports `train/<name>.py` as a module, to call its entry function in this process."""
-  spec = importlib.util.spec_from_file_location(f"train_{name}", ROOT / "train" / f"{name}.py")
-  module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
-  return module
-
-
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory) -> Path:
-  return tmp_path_factory.mktemp("runs")
-
-
-@pytest.fixture(scope="module")
-def prior(runs) -> runner_lib.RunResult:
-  return script("multitask").main(tiny_args(runs, "prior"))
 
 
 @pytest.fixture(scope="module")

@@ -32,6 +32,9 @@ The report groups documents into policies: `expert` and `scratch` documents form
 `noise_mm` 0 enter the tables (noisy ones are for `noise.plot_noise_sweep`). Table 1 takes the held-out tasks
 (the split `heldout43`); its MyoDex row is the fine-tuned policy labelled "MyoDex" or "MyoDex-14". Table 2
 takes the fine-tuned policies labelled "MyoDex-<n>" on the tasks all of them were evaluated on.
+
+`myodex report --runs DIR...` finds the eval documents anywhere under run directories (other JSON files, such
+as `config.json`, are skipped) and links every PNG under them (`curve.png`, `noise.png`, `vaf.png`, ...).
 """
 
 from __future__ import annotations
@@ -339,7 +342,7 @@ def _relative(path: Path, base: Path) -> str:
 def make_report(eval_files: Sequence[Path], out: Path, figures: Sequence[Path] = ()) -> Path:
   """Writes the Markdown report of `eval_files` to `out`, linking `figures` (PNG files) relative to it."""
   if not eval_files:
-    raise MyoDexError("no eval files given; pass the JSON files written by `myodex eval`")
+    raise MyoDexError("no eval files given; pass run directories (--runs) or the JSON files written by `myodex eval`")
   out = Path(out)
   missing = [str(f) for f in figures if not Path(f).is_file()]
   if missing:
@@ -386,17 +389,52 @@ def make_report(eval_files: Sequence[Path], out: Path, figures: Sequence[Path] =
   return out
 
 
+def _is_eval(path: Path) -> bool:
+  """Whether `path` claims to be an eval document; `load_eval` checks the rest."""
+  try:
+    doc = json.loads(path.read_text())
+  except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+    return False
+  return isinstance(doc, dict) and doc.get("format") == EVAL_FORMAT
+
+
+def find_run_files(runs: Sequence[Path]) -> tuple[list[Path], list[Path]]:
+  """The eval documents and PNG figures anywhere under the run directories `runs`, each list sorted per run.
+
+  A run without eval documents (a training run whose evaluation went elsewhere) still gives its figures.
+  """
+  evals: list[Path] = []
+  figures: list[Path] = []
+  for run in map(Path, runs):
+    if not run.is_dir():
+      raise MyoDexError(f"run directory {run} not found")
+    evals += sorted(path for path in run.rglob("*.json") if _is_eval(path))
+    figures += sorted(run.rglob("*.png"))
+  return evals, figures
+
+
+def _unique(paths: Sequence[Path]) -> list[Path]:
+  """`paths` without repeats of the same file, so that a file named and also found under a run counts once."""
+  seen: dict[Path, Path] = {}
+  for path in paths:
+    seen.setdefault(Path(path).resolve(), Path(path))
+  return list(seen.values())
+
+
 @dataclass
 class ReportArgs:
-  """Arguments of the report."""
+  """Markdown report of evaluations beside the paper's tables, with figures."""
 
-  evals: tuple[Path, ...]
-  """Eval JSON files written by `myodex eval`."""
+  runs: tuple[Path, ...] = ()
+  """Run directories: every eval document under them is reported and every PNG under them linked."""
+  evals: tuple[Path, ...] = ()
+  """Eval JSON files written by `myodex eval`, in addition to those found under --runs."""
   out: Path = Path("runs/report.md")
   figures: tuple[Path, ...] = ()
-  """PNG files to link at the end of the report."""
+  """PNG files to link at the end of the report, in addition to those found under --runs."""
 
 
 def main(args: ReportArgs) -> Path:
-  """Writes the report."""
-  return make_report(args.evals, args.out, args.figures)
+  """Writes the report of the given eval files and those found under the run directories."""
+  run_evals, run_figures = find_run_files(args.runs)
+  return make_report(_unique([*args.evals, *run_evals]), args.out, _unique([*args.figures, *run_figures]))

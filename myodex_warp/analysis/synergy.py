@@ -6,15 +6,20 @@ The columns of W (39, n) are the synergies, H (n, T) their activation over time.
 is VAF = 100 (1 - ‖A - WH‖²_F / ‖A‖²_F). Two synergies are similar when their cosine similarity is at least
 0.8. Fig. A.8 plots VAF against the number of synergies; Fig. A.4 compares 12 synergies between tasks.
 
-Activation files (the input of `main`) are `.npz` archives, one per checkpoint, with one array per task:
-the key is the task's name (`cup-drink1`) and the array holds `act: (nrollout, T, na)`.
+`myodex synergy` (`main`) records the activations itself: for each checkpoint (or the `random` or `zero`
+policy) it plays `rollouts` episodes per task, one world each, with the deterministic policy, and keeps each
+world's first episode (`record_activations`). Activation files recorded elsewhere can be analysed too: `.npz`
+archives, one per checkpoint, with one array per task: the key is the task's name (`cup-drink1`) and the
+array holds `act: (nrollout, T, na)`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +34,7 @@ from myodex_warp.errors import MyoDexError
 MAX_ITER = 1000
 SYNERGY_FORMAT = "myodex-synergy/1"
 VAF_LINES = (90.0, 95.0)
+POLICIES = ("random", "zero")
 
 
 def vaf(A: np.ndarray, W: np.ndarray, H: np.ndarray) -> float:
@@ -164,24 +170,30 @@ def shared_synergies(W1: np.ndarray, W2: np.ndarray, threshold: float = 0.8) -> 
   return int(np.sum(_matching(W1, W2) >= threshold))
 
 
-def _activation_matrix(task: str, act: np.ndarray) -> np.ndarray:
-  """Stacks `act: (nrollout, T, na)` of `task` into the NMF input (na, nrollout * T)."""
-  act = np.asarray(act)
-  if act.ndim != 3:
-    raise MyoDexError(f"activations of task {task!r} must have shape (nrollout, T, na); got {act.shape}")
-  return act.reshape(-1, act.shape[2]).T
+def _rollouts(task: str, act: np.ndarray | Sequence[np.ndarray]) -> list[np.ndarray]:
+  """The rollouts of `task`, each `(T_i, na)`, from `act: (nrollout, T, na)` or a list of rollouts."""
+  # A list is taken as it is: np.ndim would try to stack rollouts of different lengths.
+  rollouts = [np.asarray(a) for a in act] if isinstance(act, list) or np.ndim(act) > 0 else []
+  if not rollouts or any(a.ndim != 2 for a in rollouts) or len({a.shape[1] for a in rollouts}) > 1:
+    shapes = [a.shape for a in rollouts] or np.shape(act)
+    raise MyoDexError(f"activations of task {task!r} must be (nrollout, T, na) or rollouts (T_i, na) of one na; got {shapes}")
+  return rollouts
 
 
 def analyse(
-  activations: dict[str, np.ndarray], n_synergies: int = 12, max_synergies: int = 20, threshold: float = 0.8, seed: int = 0
+  activations: dict[str, np.ndarray | Sequence[np.ndarray]],
+  n_synergies: int = 12,
+  max_synergies: int = 20,
+  threshold: float = 0.8,
+  seed: int = 0,
 ) -> dict:
   """Synergy analysis of one checkpoint, as a JSON-able dict.
 
-  `activations` maps a task name to `act: (nrollout, T, na)`; the rollouts of a task are concatenated in time.
-  The result holds
+  `activations` maps a task name to `act: (nrollout, T, na)` or to a list of rollouts `(T_i, na)` of any
+  lengths; the rollouts of a task are concatenated in time. The result holds
     tasks:        task names, in the order of `activations`
     per_task:     per task: `vaf_curve` (max_synergies,), `vaf` of n_synergies, `W` (na, n_synergies) as
-                  nested lists, `samples` (nrollout * T)
+                  nested lists, `samples` (sum of T_i), `rollout_steps` (T_i per rollout)
     shared:       (ntask, ntask) number of shared synergies (`shared_synergies` at `threshold`)
     cosine:       (ntask, ntask) mean cosine of the optimally matched synergy pairs
     mean_shared, std_shared: over the pairs of distinct tasks (the paper's Fig. A.4 numbers); null for one task
@@ -191,7 +203,8 @@ def analyse(
     raise MyoDexError("no task activations to analyse")
   if not 1 <= n_synergies <= max_synergies:
     raise MyoDexError(f"n_synergies ({n_synergies}) must be between 1 and max_synergies ({max_synergies})")
-  matrices = {task: _activation_matrix(task, act) for task, act in activations.items()}
+  rollouts = {task: _rollouts(task, act) for task, act in activations.items()}
+  matrices = {task: np.concatenate(parts).T for task, parts in rollouts.items()}
   muscles = {task: A.shape[0] for task, A in matrices.items()}
   if len(set(muscles.values())) > 1:
     raise MyoDexError(f"tasks have different numbers of muscles: {muscles}")
@@ -206,6 +219,7 @@ def analyse(
       "vaf": fit_vaf,
       "W": W.tolist(),
       "samples": int(matrices[task].shape[1]),
+      "rollout_steps": [len(a) for a in rollouts[task]],
     }
   matched = [[_matching(synergies[a], synergies[b]) for b in tasks] for a in tasks]
   shared = [[int(np.sum(m >= threshold)) for m in row] for row in matched]
@@ -318,14 +332,61 @@ def load_activations(path: str | Path) -> dict[str, np.ndarray]:
   return activations
 
 
+def record_activations(
+  policy: str, tasks: Sequence[str] = (), rollouts: int = 5, device: str = "cpu", seed: int = 0, cache_dir: str | None = None
+) -> tuple[dict[str, list[np.ndarray]], int]:
+  """Muscle activations of `policy` over `rollouts` episodes per task: (task -> [act (T_i, na)], episode length).
+
+  `policy` is a checkpoint (`.pt`), whose deterministic actor plays in the environment it was trained in, or
+  `random` / `zero` in the default environment. `tasks` (names or splits) default to the checkpoint's tasks,
+  or `pretrain14` for random and zero. Each rollout is the first episode of its own world from the task's
+  pre-grasp; one that terminated early is shorter than the episode length (`first_episodes`).
+  """
+  # Imported here so that analysing activation files needs neither torch nor the simulator.
+  from myodex_warp.envs.config import EnvCfg
+  from myodex_warp.envs.myodex_env import MyoDexEnv
+  from myodex_warp.envs.rollout import first_episodes, make_policy
+  from myodex_warp.tasks import registry
+  from myodex_warp.training.runner import env_cfg_from_infos, load_checkpoint
+
+  if rollouts < 1:
+    raise MyoDexError(f"rollouts is {rollouts}; record at least 1 rollout per task")
+  overrides = {"cache_dir": cache_dir} if cache_dir else {}
+  if policy in POLICIES:
+    base = EnvCfg(seed=seed, **overrides)
+  elif Path(policy).suffix == ".pt":
+    infos = load_checkpoint(policy)["infos"]
+    base = env_cfg_from_infos(infos, **overrides)
+    tasks = tasks or infos["tasks"]
+  else:
+    raise MyoDexError(f"unknown policy {policy!r}; accepted: {', '.join(POLICIES)}, or a checkpoint file (.pt)")
+  names = tuple(t.name for t in registry.resolve(tuple(tasks) or base.tasks))
+  env = MyoDexEnv(dataclasses.replace(base, tasks=names, num_envs=rollouts * len(names), device=device))
+  recorded: dict[str, list[np.ndarray]] = {name: [] for name in env.task_names}
+  for task, act in zip(env.world_task_np, first_episodes(env, make_policy(env, policy, seed=seed))):
+    recorded[env.task_names[task]].append(act)
+  return recorded, env.cfg.episode_length
+
+
 @dataclass
 class SynergyArgs:
-  """Arguments of the synergy analysis."""
+  """Muscle synergies of policies: VAF curves (Fig. A.8) and synergies shared between tasks (Fig. A.4)."""
 
-  activations: tuple[Path, ...]
-  """Activation files (`.npz`, task name -> (nrollout, T, na)), one per checkpoint."""
+  checkpoint: tuple[str, ...] = ()
+  """Checkpoints (.pt) whose deterministic policies are recorded and compared."""
+  policy: tuple[str, ...] = ()
+  """Untrained baselines to record as well: random, zero (labelled by that name)."""
+  activations: tuple[Path, ...] = ()
+  """Activation files recorded elsewhere (`.npz`, task name -> (nrollout, T, na)), one per checkpoint."""
   labels: tuple[str, ...] = ()
-  """A label per activation file, for legends and file names; the file stems by default."""
+  """A label per checkpoint, policy and activation file, in that order, for legends and file names.
+  Default: `<run dir>/<checkpoint stem>`, the policy's name, the file's stem."""
+  tasks: tuple[str, ...] = ()
+  """Tasks or splits to record (default: each checkpoint's own tasks; pretrain14 for random and zero)."""
+  rollouts: int = 5
+  """Recorded episodes per task, one world each."""
+  device: str = "cpu"
+  cache_dir: str | None = None
   out: Path = Path("runs/synergy")
   """Folder for synergy.json, vaf.png and similarity_<label>.png."""
   n_synergies: int = 12
@@ -333,17 +394,39 @@ class SynergyArgs:
   threshold: float = 0.8
   """Cosine similarity at which two synergies count as shared."""
   seed: int = 0
+  """Seed of NMF, of the random policy and of its environment."""
+
+
+def _recorded(args: SynergyArgs, policy: str, label: str) -> dict[str, list[np.ndarray]]:
+  """Records `policy` for `main` and says when episodes ended early, as their activations are kept shorter."""
+  activations, length = record_activations(policy, args.tasks, args.rollouts, args.device, args.seed, args.cache_dir)
+  steps = [len(a) for rollouts in activations.values() for a in rollouts]
+  short = [n for n in steps if n < length]
+  if short:
+    print(
+      f"{label}: {len(short)} of {len(steps)} episodes terminated early (shortest {min(short)} of {length} steps); "
+      "their activations are kept up to the termination"
+    )
+  return activations
 
 
 def main(args: SynergyArgs) -> list[Path]:
-  """Analyses each activation file and writes the synergy report."""
-  labels = args.labels or tuple(Path(p).stem for p in args.activations)
-  if len(labels) != len(args.activations):
-    raise MyoDexError(f"{len(labels)} labels given for {len(args.activations)} activation files; give one per file or none")
+  """Records each checkpoint and policy, reads each activation file, and writes one synergy report of all."""
+  unknown = [p for p in args.policy if p not in POLICIES]
+  if unknown:
+    raise MyoDexError(f"unknown policy {unknown[0]!r} for --policy; accepted: {', '.join(POLICIES)} (checkpoints go to --checkpoint)")
+  sources = [*args.checkpoint, *args.policy, *args.activations]
+  if not sources:
+    raise MyoDexError("nothing to analyse; give --checkpoint CKPT..., --policy random|zero or --activations FILE.npz...")
+  defaults = [f"{Path(c).parent.name}/{Path(c).stem}" for c in args.checkpoint] + list(args.policy)
+  labels = args.labels or tuple(defaults + [Path(p).stem for p in args.activations])
+  if len(labels) != len(sources):
+    raise MyoDexError(f"{len(labels)} labels given for {len(sources)} checkpoints, policies and activation files; give one each or none")
   if len(set(labels)) < len(labels):
     raise MyoDexError(f"checkpoint labels must be distinct; got {list(labels)}")
-  results = {
-    label: analyse(load_activations(path), args.n_synergies, args.max_synergies, args.threshold, args.seed)
-    for label, path in zip(labels, args.activations)
-  }
+  recorded = len(args.checkpoint) + len(args.policy)
+  results = {}
+  for i, (label, source) in enumerate(zip(labels, sources)):
+    activations = _recorded(args, str(source), label) if i < recorded else load_activations(source)
+    results[label] = analyse(activations, args.n_synergies, args.max_synergies, args.threshold, args.seed)
   return write_synergy_report(results, args.out)

@@ -44,6 +44,9 @@ class BenchArgs:
   """Timed control steps per measurement (after warm-up)."""
   warmup: int = 3
   rollout_baseline: bool = True
+  profile_steps: int = 0
+  """On CUDA, env steps to profile per batch with torch.profiler (CUPTI sees every kernel, MuJoCo Warp's
+  graph-launched ones too); the table of kernels by GPU time is written beside `out`. 0 skips."""
   train_iterations: int = 0
   """PPO iterations to time per batch (gpu preset, 24 steps per world; the first is warm-up); 0 skips."""
   out: str = "bench.json"
@@ -75,6 +78,8 @@ def bench_env(tasks: str, nworld: int, device: str, backend: str, args: BenchArg
   it = iter(actions[args.warmup :])
   seconds = _timed(lambda: env.step(next(it)), args.steps, sync)
   row = {"tasks": tasks, "nworld": nworld, "backend": backend, "env_steps_per_s": nworld * args.steps / seconds}
+  if args.profile_steps > 0 and device.startswith("cuda"):
+    row["profile"] = _profile(env, actions[: args.profile_steps], Path(args.out).with_name(f"{Path(args.out).stem}_profile_{tasks}_{nworld}.txt"))
   if backend == "warp":
     p = env.physics
     seconds = _timed(p.step, args.steps, sync)
@@ -87,6 +92,19 @@ def bench_env(tasks: str, nworld: int, device: str, backend: str, args: BenchArg
   if device.startswith("cuda"):
     row["peak_memory_per_world_mb"] = torch.cuda.max_memory_allocated() / nworld / 2**20
   return row
+
+
+def _profile(env: MyoDexEnv, actions: torch.Tensor, path: Path) -> str:
+  """Profiles env steps on the GPU and writes the kernels sorted by their total GPU time to `path`."""
+  from torch.profiler import ProfilerActivity, profile
+
+  with profile(activities=[ProfilerActivity.CPU, ProfilerActivity.CUDA]) as prof:
+    for a in actions:
+      env.step(a)
+    torch.cuda.synchronize()
+  path.parent.mkdir(parents=True, exist_ok=True)
+  path.write_text(prof.key_averages().table(sort_by="self_device_time_total", row_limit=40, max_name_column_width=70))
+  return str(path)
 
 
 def bench_rollout(tasks: str, nworld: int, args: BenchArgs) -> dict:

@@ -150,6 +150,9 @@ class MyoDexEnv:
   def reset(self) -> dict[str, torch.Tensor]:
     """Resets every world to its task's pre-grasp and returns the observations."""
     self._reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+    # Otherwise the steps of the cut-short episodes would count towards the first episode after the reset
+    # (an evaluation at a second noise level would differ from the same evaluation run alone).
+    self.metrics.discard()
     self.obs = self._observe(self._context())
     return self.obs
 

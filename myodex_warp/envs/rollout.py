@@ -98,6 +98,20 @@ def run_rollout(env: MyoDexEnv, policy: Policy, steps: int) -> Recording:
   return rec
 
 
+def first_episodes(env: MyoDexEnv, policy: Policy) -> list[np.ndarray]:
+  """Each world's muscle activations over its first episode from a reset: one `act: (T, na)` per world.
+
+  T is `episode_length` unless the episode terminated early (object lost, or physics that blew up): then the
+  activations stop at that step, since what follows belongs to the next episode.
+  """
+  env.reset()
+  rec = run_rollout(env, policy, env.cfg.episode_length)
+  act, done = np.stack(rec.act), np.stack(rec.done)  # (T, nworld, na), (T, nworld)
+  # Every episode is done by its last step (time out), so argmax finds the first done step of each world.
+  ends = done.argmax(axis=0) + 1
+  return [act[: ends[w], w] for w in range(env.num_envs)]
+
+
 @dataclass
 class RolloutArgs:
   """Run a policy in the batched environment and write what happened per step and world to an .npz."""

@@ -63,6 +63,11 @@ class EpisodeMetrics:
     for buf in (self._hits, self._err, self._rot, self._len):
       buf.mul_(keep)
 
+  def discard(self) -> None:
+    """Drops the sums of the episodes in progress, which a reset of every world cuts short."""
+    for buf in (self._hits, self._err, self._rot, self._len):
+      buf.zero_()
+
   def pop(self, names: tuple[str, ...]) -> dict[str, dict[str, float]]:
     """Per-task means of the episodes finished since the last pop (tasks without one are left out)."""
     totals = {k: v.to("cpu", copy=True) for k, v in self._totals.items()}

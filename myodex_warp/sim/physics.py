@@ -91,10 +91,17 @@ def check_device(device: str) -> str:
 
 @dataclass
 class Overflow:
-  """Buffer usage after a step: the largest per-world counts seen and whether any buffer overflowed."""
+  """Buffer usage of the last physics step and whether any buffer overflowed since the last report.
+
+  Buffers are sized from these counts (docs/reliability.md): MuJoCo Warp's contacts share one buffer of
+  `nconmax × nworld` slots, so `ncon_max` is its total over the worlds, while MuJoCo C reports its busiest world;
+  constraint rows are per world on both backends.
+  """
 
   ncon_max: int = 0
+  """Contacts: MuJoCo Warp's total over all worlds, MuJoCo C's most in one world."""
   nefc_max: int = 0
+  """Constraint rows of the busiest world."""
   overflowed: bool = False
   messages: list[str] = field(default_factory=list)
 

@@ -49,7 +49,7 @@ def load_reference(path: str | Path) -> Reference:
   """Loads and checks a reference file, raising `MyoDexError` that names the file and the problem."""
   path = Path(path)
   if not path.exists():
-    raise MyoDexError(f"reference file {path} does not exist; run `myodex assets fetch` to (re)extract the MyoDM data")
+    raise MyoDexError(f"reference file {path} does not exist; delete the asset cache entry and fetch again (`myodex assets fetch` keeps a complete entry as it is)")
   try:
     with np.load(path) as npz:
       raw = {k: np.asarray(npz[k], dtype=np.float64) for k in npz.files}

@@ -18,6 +18,8 @@ import tyro
 
 from myodex_warp.envs.config import EnvCfg
 from myodex_warp.errors import MyoDexError, unknown_value
+from myodex_warp.sim.physics import check_device
+from myodex_warp.tasks import registry
 
 KINDS = ("prior", "expert", "finetune")
 SCHEDULES = ("fixed", "adaptive")
@@ -94,7 +96,7 @@ def total_iterations(cfg: TrainCfg) -> int:
 
 
 def check(cfg: TrainCfg) -> None:
-  """Raises MyoDexError for values the runner cannot use."""
+  """Raises MyoDexError for values the runner cannot use, before a run directory is written."""
   if cfg.kind not in KINDS:
     raise unknown_value("run kind", cfg.kind, KINDS)
   if cfg.ppo.schedule not in SCHEDULES:
@@ -116,6 +118,10 @@ def check(cfg: TrainCfg) -> None:
       f"ppo.num_mini_batches is {cfg.ppo.num_mini_batches} but one iteration holds only {samples_per_iteration(cfg)} "
       "samples (env.num_envs × runner.num_steps_per_env); use at most that many"
     )
+  # The environment checks these too, but only after the run directory exists; a bad device or task name
+  # would leave a run behind that holds a config and nothing else.
+  check_device(cfg.env.device)
+  registry.resolve(cfg.env.tasks)
 
 
 def resolved(cfg: TrainCfg) -> TrainCfg:

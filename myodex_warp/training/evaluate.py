@@ -4,21 +4,24 @@ Each task gets `episodes` worlds that run one full episode from the task's pre-g
 ends early starts another, which counts when it finishes within the same `episode_length` steps. One
 evaluation is made per noise level on the observed object position. The result is the eval document of
 `myodex_warp.analysis.report` (`"format": "myodex-eval/1"`), written to
-`<out_dir>/<label>_noise<mm>mm.json` (default out_dir: `eval/` beside the checkpoint).
+`<out_dir>/<label>_noise<mm>mm.json` (default out_dir: `eval/` beside the checkpoint). A sweep of several
+levels also writes `<out_dir>/noise.png`, success against noise (the paper's Fig. A.6).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import json
 import re
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import torch
+import tyro
 from rsl_rl.models import MLPModel
 
+from myodex_warp.analysis.noise import plot_noise_sweep
 from myodex_warp.analysis.report import EVAL_FORMAT, KINDS, SOLVED_SUCCESS
 from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.envs.rsl_rl import RslRlVecEnv
@@ -26,6 +29,7 @@ from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.files import atomic_write_text
 from myodex_warp.tasks import registry
 from myodex_warp.training.runner import build_actor, check_sizes, env_cfg_from_infos, load_checkpoint
+
 
 def load_policy(data: dict, env: MyoDexEnv, where: str) -> MLPModel:
   """The checkpoint's actor in eval mode; its deterministic output is the Gaussian's mean."""
@@ -93,7 +97,8 @@ def evaluate(
   """Evaluates `checkpoint` on `tasks` (default: the tasks it was trained on) once per noise level.
 
   `kind` defaults to the run's kind (student checkpoints are `student`), `label` to the run directory's name.
-  Returns {noise_mm: eval document} and writes each document (see the module docstring).
+  Returns {noise_mm: eval document} and writes each document, and `noise.png` for several levels (see the
+  module docstring).
   """
   checkpoint = Path(checkpoint)
   data = load_checkpoint(checkpoint)
@@ -103,6 +108,8 @@ def evaluate(
     raise unknown_value("eval kind", kind, KINDS)
   if episodes < 1:
     raise MyoDexError(f"episodes is {episodes}; evaluate at least 1 episode per task")
+  if not noise_mm:
+    raise MyoDexError("no noise level given; e.g. --noise-mm 0 or --noise-mm 0,10,20,50,100")
   if any(level < 0 for level in noise_mm):
     raise MyoDexError(f"noise_mm {list(noise_mm)} has a negative level; give standard deviations in mm >= 0")
   label = label or checkpoint.parent.name
@@ -119,7 +126,28 @@ def evaluate(
     doc = eval_document(str(checkpoint), infos, kind, label, episodes, level, run_episodes(env, actor))
     atomic_write_text(out_dir / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', label)}_noise{level:g}mm.json", json.dumps(doc, indent=2))
     docs[float(level)] = doc
+  if len(docs) > 1:
+    plot_noise_sweep({label: list(docs.values())}, out_dir / "noise.png")
   return docs
+
+
+def noise_levels(values: list[str]) -> tuple[float, ...]:
+  """Noise levels in mm from the command line: separate values, comma-separated lists, or both."""
+  parts = [part for value in values for part in value.split(",") if part.strip()]
+  try:
+    return tuple(float(part) for part in parts)
+  except ValueError:
+    raise ValueError(f"noise levels must be numbers in mm, e.g. 0,10,20,50,100; got {' '.join(values)!r}") from None
+
+
+# tyro takes `--noise-mm 0 10 20` for a tuple; this also accepts the spec's `--noise-mm 0,10,20`.
+NOISE_LEVELS = tyro.constructors.PrimitiveConstructorSpec(
+  nargs="*",
+  metavar="MM[,MM...]",
+  instance_from_str=noise_levels,
+  is_instance=lambda value: isinstance(value, tuple),
+  str_from_instance=lambda levels: [",".join(f"{level:g}" for level in levels)],
+)
 
 
 @dataclass
@@ -130,8 +158,8 @@ class EvalArgs:
   tasks: tuple[str, ...] = ()
   """Tasks or splits (default: the tasks the checkpoint was trained on)."""
   episodes: int = 10
-  noise_mm: tuple[float, ...] = (0.0,)
-  """Observation noise levels on the object position (mm); one evaluation each."""
+  noise_mm: Annotated[tuple[float, ...], NOISE_LEVELS] = (0.0,)
+  """Observation noise levels on the object position (mm), e.g. 0,10,20,50,100; one evaluation each."""
   device: str = "cpu"
   kind: str = ""
   label: str = ""

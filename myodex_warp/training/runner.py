@@ -13,7 +13,9 @@ A run directory `<log_root>/<run_name>/` holds:
   `tasks` ({task: {"success", "error"}});
 - checkpoints `model_<iterations>.pt` every `save_interval` iterations and at the end, and `latest.pt`; each is
   written atomically, so a write cut short never replaces the last complete one;
-- `curve.png`: success against samples (the paper's Fig. 7), written at the end.
+- `curve.png`: success against samples (the paper's Fig. 7), written at the end;
+- `.lock`: held (flock) by the process training in the directory, so a second process given the same run name,
+  or resuming a run that is still going, is refused instead of interleaving its writes.
 
 A checkpoint is rsl-rl's format (`actor_state_dict`, `critic_state_dict`, `optimizer_state_dict`, `iter`) with
 `infos` = {"iteration", "samples", "wall_time", "kind", "tasks", "obs_dims", "num_actions", "actor_cfg",
@@ -23,9 +25,12 @@ A checkpoint is rsl-rl's format (`actor_state_dict`, `critic_state_dict`, `optim
 from __future__ import annotations
 
 import dataclasses
+import fcntl
+import itertools
 import json
 import math
 import os
+import pickle
 import platform
 import subprocess
 import time
@@ -33,6 +38,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
+from typing import IO
 
 import torch
 from matplotlib.figure import Figure
@@ -137,7 +143,10 @@ def load_checkpoint(path: str | Path) -> dict:
   path = Path(path)
   if not path.is_file():
     raise MyoDexError(f"checkpoint {str(path)!r} does not exist")
-  data = torch.load(path, map_location="cpu", weights_only=False)
+  try:
+    data = torch.load(path, map_location="cpu", weights_only=False)
+  except (RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as error:
+    raise MyoDexError(f"checkpoint {str(path)!r} is corrupt or truncated ({type(error).__name__}); give a complete .pt file") from None
   if not isinstance(data, dict) or "actor_state_dict" not in data or not isinstance(data.get("infos"), dict):
     raise MyoDexError(f"{path} is not a myodex_warp checkpoint (expected actor_state_dict and infos)")
   return data
@@ -200,12 +209,42 @@ def find_resume(cfg: TrainCfg) -> Path:
 
 
 def _new_run_dir(cfg: TrainCfg) -> Path:
-  name = cfg.runner.run_name or f"{cfg.kind}_{time.strftime('%Y%m%d_%H%M%S')}"
-  run_dir = Path(cfg.runner.log_root) / name
-  if (run_dir / LATEST).exists():
-    raise MyoDexError(f"run directory {str(run_dir)!r} already holds a run; pass --resume {run_dir} or another --runner.run-name")
-  run_dir.mkdir(parents=True, exist_ok=True)
-  return run_dir
+  """The directory of a new run: `run_name`'s, or `<kind>_<time stamp>` made unique with a suffix.
+
+  Runs started in the same second get the same time stamp; `mkdir` without `exist_ok` succeeds for exactly one
+  process, so each of them takes the first name that no other has.
+  """
+  root = Path(cfg.runner.log_root)
+  if cfg.runner.run_name:
+    run_dir = root / cfg.runner.run_name
+    if (run_dir / LATEST).exists():
+      raise MyoDexError(f"run directory {str(run_dir)!r} already holds a run; pass --resume {run_dir} or another --runner.run-name")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return run_dir
+  root.mkdir(parents=True, exist_ok=True)
+  stamp = f"{cfg.kind}_{time.strftime('%Y%m%d_%H%M%S')}"
+  for suffix in itertools.count():
+    run_dir = root / (stamp if suffix == 0 else f"{stamp}_{suffix}")
+    try:
+      run_dir.mkdir()
+      return run_dir
+    except FileExistsError:
+      continue
+
+
+def _claim(run_dir: Path) -> IO[str]:
+  """Locks `run_dir` for this process until the returned file is closed (or the process ends, however).
+
+  Two processes given the same run name, or a resume of a run that is still going, would otherwise append
+  to one metrics.jsonl and overwrite each other's checkpoints.
+  """
+  lock = open(run_dir / ".lock", "w")
+  try:
+    fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+  except BlockingIOError:
+    lock.close()
+    raise MyoDexError(f"run directory {str(run_dir)!r} is in use by another training process; wait for it or give another --runner.run-name") from None
+  return lock
 
 
 def _resumed_cfg(cfg: TrainCfg, run_dir: Path) -> TrainCfg:
@@ -312,9 +351,11 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
   resume_from = find_resume(cfg) if cfg.resume else None
   if resume_from is not None:
     run_dir = resume_from.parent
+    lock = _claim(run_dir)
     cfg = _resumed_cfg(cfg, run_dir)
   else:
     run_dir = _new_run_dir(cfg)
+    lock = _claim(run_dir)
     atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2))
     atomic_write_text(run_dir / "versions.json", json.dumps(versions(), indent=2))
   torch.manual_seed(cfg.seed)
@@ -379,6 +420,7 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
       checkpoint = save(runner, run_dir, progress.iteration, infos())
   writer.close()
   plot_curve(run_dir)
+  lock.close()
   return RunResult(run_dir=run_dir, checkpoint=checkpoint, progress=progress)
 
 

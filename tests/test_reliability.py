@@ -1,0 +1,303 @@
+"""Faults a user can meet and what they see; docs/reliability.md lists each fault with the test that provokes it.
+
+Bad input from the command line ends in one line naming the bad value and what is accepted, with a non-zero
+exit code and no traceback. A training run killed with SIGKILL resumes from its last complete checkpoint.
+Worlds that blow up do not stop training; contact buffers that are too small are reported. The same seed on the
+CPU gives the same rewards bit for bit, and concurrent runs keep to their own run directories.
+
+Faults already provoked elsewhere are cited in docs/reliability.md rather than repeated here.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import random
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from myodex_warp.envs.config import EnvCfg
+from myodex_warp.envs.myodex_env import NU, MyoDexEnv
+from myodex_warp.errors import MyoDexError
+from myodex_warp.sim import assets, scene
+from myodex_warp.sim import mixed as mixed_lib
+from myodex_warp.sim.physics import PhysicsCfg, WarpPhysics
+from myodex_warp.tasks import registry
+from myodex_warp.training import runner as runner_lib
+from myodex_warp.training.config import cpu_preset
+
+ROOT = Path(__file__).resolve().parents[1]
+TASKS = ("cup-drink1", "airplane-fly1")
+NUM_ENVS = 4
+STEPS = 8
+SAMPLES = NUM_ENVS * STEPS
+
+
+def train_args(log_root: Path, run_name: str, iterations: int, tasks: tuple[str, ...] = TASKS) -> list[str]:
+  """Flags of a tiny training run that saves a checkpoint every iteration."""
+  return [
+    "--device", "cpu",
+    "--env.tasks", *tasks,
+    "--env.num-envs", str(NUM_ENVS),
+    "--runner.num-steps-per-env", str(STEPS),
+    "--runner.max-samples", "0",
+    "--runner.max-iterations", str(iterations),
+    "--runner.save-interval", "1",
+    "--runner.log-root", str(log_root),
+    "--runner.run-name", run_name,
+  ]  # fmt: skip
+
+
+def run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+  """Runs `args` (a `myodex` command or a train script) in the project root."""
+  command = [sys.executable, *args] if args[0].endswith(".py") else [sys.executable, "-m", "myodex_warp", *args]
+  return subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def assert_one_line_error(out: subprocess.CompletedProcess, code: int, prefix: str, *fragments: str) -> None:
+  assert out.returncode == code, out.stderr[-2000:]
+  assert "Traceback" not in out.stderr, out.stderr[-2000:]
+  lines = out.stderr.strip().splitlines()
+  assert len(lines) == 1 and lines[0].startswith(prefix), out.stderr[-2000:]
+  for fragment in fragments:
+    assert fragment in lines[0], lines[0]
+
+
+# Bad input ----------------------------------------------------------------------------------------------------
+
+
+def test_unknown_object_names_the_accepted_ones():
+  with pytest.raises(MyoDexError, match=r"unknown object 'nope'; accepted: .*airplane.*wineglass"):
+    scene.scene_path("nope")
+
+
+def test_train_script_refuses_an_unknown_task_before_writing_a_run(tmp_path):
+  out = run("train/multitask.py", *train_args(tmp_path, "bad", 1, tasks=("nope",)))
+  assert_one_line_error(out, 1, "error: unknown task 'nope'; accepted: airplane-fly1")
+  assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("fault", ["missing", "truncated", "wrong shape"])
+def test_cli_reference_faults(fault, tmp_path):
+  """`myodex info` on a cache whose cup-drink1 reference is broken; every other file links to the real cache."""
+  real = assets.fetch()
+  shadow = tmp_path / "cache" / real.name
+  shutil.copytree(real, shadow, copy_function=lambda src, dst: Path(dst).symlink_to(src))
+  reference = shadow / "myosuite/envs/myo/myodm/data" / registry.get_task("cup-drink1").reference
+  good = reference.read_bytes()
+  reference.unlink()
+  if fault == "truncated":
+    reference.write_bytes(good[:500])
+  elif fault == "wrong shape":
+    data = dict(np.load(io.BytesIO(good)))
+    data["robot"] = data["robot"][:, :20]
+    with open(reference, "wb") as f:
+      np.savez(f, **data)
+  expected = {"missing": "does not exist", "truncated": "corrupt or truncated", "wrong shape": "expected ("}[fault]
+  out = run("info", "cup-drink1", "--cache-dir", str(tmp_path / "cache"))
+  assert_one_line_error(out, 2, "myodex: error: ", reference.name, expected)
+
+
+def test_cli_refuses_an_archive_with_a_wrong_checksum(tmp_path):
+  manifest = assets.load_manifest()
+  (tmp_path / manifest.filename).write_bytes(b"not the wheel")
+  out = run("assets", "fetch", "--cache-dir", str(tmp_path))
+  assert_one_line_error(out, 2, "myodex: error: ", manifest.filename, f"expected {manifest.sha256}", "Delete it")
+
+
+def test_cli_device_errors(tmp_path):
+  out = run("rollout", "--device", "cuda:7", "--out", str(tmp_path / "r.npz"))
+  assert_one_line_error(out, 2, "myodex: error: device 'cuda:7'", "accepted: cpu")
+  out = run("train/multitask.py", *train_args(tmp_path, "tpu", 1), "--device", "tpu")
+  assert_one_line_error(out, 1, "error: unknown device 'tpu'; accepted: cpu, cuda, cuda:N")
+  assert not (tmp_path / "tpu").exists()
+  if not torch.cuda.is_available():
+    out = run("rollout", "--device", "cuda", "--out", str(tmp_path / "r.npz"))
+    assert_one_line_error(out, 2, "myodex: error: device 'cuda' is not available here (no CUDA GPU found); accepted: cpu")
+
+
+# Concurrent runs, and checkpoints that do not fit --------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def concurrent_runs(tmp_path_factory) -> Path:
+  """Two tiny training runs started at once under one log root, each in its own run directory."""
+  root = tmp_path_factory.mktemp("concurrent")
+  command = [sys.executable, "train/multitask.py"]
+  procs = {name: subprocess.Popen([*command, *train_args(root, name, 2)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for name in ("a", "b")}
+  for name, proc in procs.items():
+    output = proc.communicate(timeout=240)[0]
+    assert proc.returncode == 0, output[-2000:]
+  return root
+
+
+def test_concurrent_runs_keep_their_own_directories(concurrent_runs):
+  for name in ("a", "b"):
+    run_dir = concurrent_runs / name
+    records = runner_lib.read_jsonl(run_dir / "metrics.jsonl")
+    assert [(r["iteration"], r["samples"]) for r in records] == [(1, SAMPLES), (2, 2 * SAMPLES)]
+    assert sorted(p.name for p in run_dir.glob("*.pt")) == ["latest.pt", "model_1.pt", "model_2.pt"]
+    assert len(list(run_dir.glob("events.out.tfevents.*"))) == 1
+    assert json.loads((run_dir / "config.json").read_text())["runner"]["run_name"] == name
+
+
+def test_runs_started_in_the_same_second_get_their_own_directories(tmp_path, monkeypatch):
+  monkeypatch.setattr(time, "strftime", lambda _fmt: "20270101_000000")
+  cfg = cpu_preset(TASKS)
+  cfg.runner.log_root = str(tmp_path)
+  dirs = [runner_lib._new_run_dir(cfg) for _ in range(3)]
+  assert [d.name for d in dirs] == ["prior_20270101_000000", "prior_20270101_000000_1", "prior_20270101_000000_2"]
+
+
+def test_a_run_directory_in_use_is_refused(tmp_path):
+  lock = runner_lib._claim(tmp_path)
+  with pytest.raises(MyoDexError, match="is in use by another training process"):
+    runner_lib._claim(tmp_path)
+  lock.close()
+  runner_lib._claim(tmp_path).close()
+
+
+def _altered_checkpoint(run_dir: Path, path: Path, **infos) -> Path:
+  data = runner_lib.load_checkpoint(run_dir / "latest.pt")
+  data["infos"].update(infos)
+  return runner_lib.atomic_save(data, path)
+
+
+def test_eval_refuses_a_checkpoint_that_does_not_fit(concurrent_runs, tmp_path):
+  bad_obs = _altered_checkpoint(concurrent_runs / "a", tmp_path / "obs.pt", obs_dims={"policy": 100, "critic": 100})
+  out = run("eval", "--checkpoint", str(bad_obs), "--tasks", "cup-drink1", "--episodes", "1", "--json", str(tmp_path / "eval"))
+  assert_one_line_error(out, 2, f"myodex: error: {bad_obs}: the checkpoint's 'policy' observation has size 100 but the environment's has")
+  bad_actions = _altered_checkpoint(concurrent_runs / "a", tmp_path / "actions.pt", num_actions=40)
+  out = run("eval", "--checkpoint", str(bad_actions), "--tasks", "cup-drink1", "--episodes", "1", "--json", str(tmp_path / "eval"))
+  assert_one_line_error(out, 2, "myodex: error: ", "the checkpoint has 40 actions but the environment has 45")
+  truncated = tmp_path / "truncated.pt"
+  truncated.write_bytes((concurrent_runs / "a" / "latest.pt").read_bytes()[:1000])
+  out = run("eval", "--checkpoint", str(truncated))
+  assert_one_line_error(out, 2, f"myodex: error: checkpoint '{truncated}' is corrupt or truncated")
+
+
+def test_finetune_refuses_a_prior_that_does_not_fit(concurrent_runs, tmp_path):
+  bad = _altered_checkpoint(concurrent_runs / "b", tmp_path / "obs.pt", obs_dims={"policy": 100, "critic": 100})
+  out = run("train/finetune.py", *train_args(tmp_path, "finetune", 1, tasks=("airplane-lift",)), "--prior", str(bad))
+  assert_one_line_error(out, 1, f"error: prior {bad}: the checkpoint's 'policy' observation has size 100")
+
+
+# A run killed hard --------------------------------------------------------------------------------------------
+
+
+def test_killed_run_resumes_from_its_last_complete_checkpoint(tmp_path):
+  run_dir = tmp_path / "killed"
+  with open(tmp_path / "log.txt", "w") as log:
+    proc = subprocess.Popen([sys.executable, "train/multitask.py", *train_args(tmp_path, "killed", 40)], cwd=ROOT, stdout=log, stderr=log)
+  metrics = run_dir / "metrics.jsonl"
+  deadline = time.monotonic() + 120
+  while not (metrics.exists() and len(metrics.read_text().splitlines()) >= 2):
+    assert proc.poll() is None, (tmp_path / "log.txt").read_text()[-2000:]
+    assert time.monotonic() < deadline, "the run did not finish two iterations in 120 s"
+    time.sleep(0.02)
+  # A random moment within the next iteration or so: before, during or after an append or a checkpoint write.
+  delay = random.uniform(0.0, 1.5)
+  time.sleep(delay)
+  proc.kill()
+  assert proc.wait(timeout=30) == -9
+
+  lines = metrics.read_text().splitlines()
+  records = [json.loads(line) for line in lines]
+  checkpoints = sorted(run_dir.glob("*.pt"))
+  iterations = {p.name: torch.load(p, map_location="cpu", weights_only=False)["infos"]["iteration"] for p in checkpoints}
+  stopped = iterations["latest.pt"]
+  assert sorted(iterations) == sorted(["latest.pt", *(f"model_{i}.pt" for i in range(1, stopped + 1))]), (delay, iterations)
+  # The run writes an iteration's metrics line before its checkpoint, so it may have died between the two.
+  assert [r["iteration"] for r in records] in ([*range(1, stopped + 1)], [*range(1, stopped + 2)]), (delay, lines)
+
+  total = stopped + 2
+  out = run("train/multitask.py", *train_args(tmp_path, "killed", total), "--resume", "latest", timeout=240)
+  assert out.returncode == 0, out.stderr[-2000:]
+  assert f"resuming {run_dir} at iteration {stopped}, {stopped * SAMPLES} samples" in out.stdout
+  records = runner_lib.read_jsonl(metrics)
+  assert [(r["iteration"], r["samples"]) for r in records] == [(i, i * SAMPLES) for i in range(1, total + 1)]
+  data = runner_lib.load_checkpoint(run_dir / "latest.pt")
+  assert (data["iter"], data["infos"]["iteration"], data["infos"]["samples"]) == (total, total, total * SAMPLES)
+
+
+# Worlds that blow up, and buffers that overflow ----------------------------------------------------------------
+
+
+def test_training_carries_on_when_a_world_blows_up(tmp_path, monkeypatch):
+  """A NaN velocity injected in one world mid-iteration: the env resets and counts it, PPO sees finite values."""
+  envs = []
+  step = MyoDexEnv.step
+
+  def blowing_up_step(self, actions):
+    envs.append(self)
+    if len(envs) == 5:
+      self.physics.qvel[1] = float("nan")
+    return step(self, actions)
+
+  monkeypatch.setattr(MyoDexEnv, "step", blowing_up_step)
+  monkeypatch.chdir(tmp_path)  # MuJoCo writes its instability warnings to MUJOCO_LOG.TXT in the working directory.
+  cfg = cpu_preset(TASKS)
+  cfg.env.num_envs, cfg.runner.num_steps_per_env, cfg.runner.max_samples, cfg.runner.max_iterations = NUM_ENVS, STEPS, 0, 2
+  cfg.env.physics.nthread = 2
+  cfg.runner.log_root, cfg.runner.run_name = str(tmp_path), "nan"
+  result = runner_lib.train(cfg)
+  assert result.progress.iteration == 2 and float(envs[-1].nonfinite_total) == 1.0
+  records = runner_lib.read_jsonl(result.run_dir / "metrics.jsonl")
+  assert [r["iteration"] for r in records] == [1, 2] and all(math.isfinite(r["step_reward"]) for r in records)
+  actor = runner_lib.load_checkpoint(result.checkpoint)["actor_state_dict"]
+  assert all(torch.isfinite(v).all() for v in actor.values())
+
+
+def _wineglass_physics(cfg: PhysicsCfg) -> tuple[WarpPhysics, scene.TaskScene]:
+  """One Warp-CPU world of wineglass-drink2 after one control step from its pre-grasp, zero controls."""
+  task = scene.load_task("wineglass-drink2")
+  physics = WarpPhysics(mixed_lib.build_mixed((task.task.object,), np.zeros(1, dtype=int)), "cpu", cfg)
+  physics.set_state(torch.ones(1, dtype=torch.bool), torch.tensor(task.qpos_init)[None], torch.zeros(1, task.model.nv))
+  physics.step()
+  return physics, task
+
+
+def test_tiny_contact_buffers_are_reported():
+  overflow = _wineglass_physics(PhysicsCfg(backend="warp", nconmax=2, njmax=10))[0].overflow()
+  assert overflow.overflowed
+  assert any("--physics.nconmax (now 2 per world)" in m and "--physics.njmax (now 10)" in m for m in overflow.messages)
+
+
+def test_buffers_sized_from_the_measured_maxima_do_not_overflow():
+  physics, task = _wineglass_physics(PhysicsCfg(backend="warp"))
+  measured = physics.overflow()
+  assert not measured.overflowed
+  # MuJoCo C stepping the same state sees the same contacts, up to float32 round-off in MuJoCo Warp.
+  d = mujoco.MjData(task.model)
+  d.qpos[:] = task.qpos_init
+  mujoco.mj_step(task.model, d, nstep=physics.cfg.nsubstep)
+  assert measured.ncon_max >= 0.9 * d.ncon and measured.nefc_max >= 0.9 * d.nefc, (measured, d.ncon, d.nefc)
+  # The recipe of docs/reliability.md: the measured maxima with a margin of one half (ncon_max is a total over worlds).
+  sized = PhysicsCfg(backend="warp", nconmax=math.ceil(1.5 * measured.ncon_max / physics.nworld), njmax=math.ceil(1.5 * measured.nefc_max))
+  assert not _wineglass_physics(sized)[0].overflow().overflowed
+
+
+# Determinism on the CPU ---------------------------------------------------------------------------------------
+
+
+def _seeded_rewards(backend: str, steps: int) -> torch.Tensor:
+  env = MyoDexEnv(EnvCfg(tasks=TASKS, num_envs=NUM_ENVS, seed=3, physics=PhysicsCfg(backend=backend, nthread=2)))
+  generator = torch.Generator().manual_seed(3)
+  return torch.stack([env.step(torch.rand(NUM_ENVS, NU, generator=generator) * 2.0 - 1.0).reward for _ in range(steps)])
+
+
+@pytest.mark.parametrize(("backend", "steps"), [("mujoco", 100), ("warp", 25)])
+def test_same_seed_same_rewards_bit_for_bit(backend, steps, tmp_path, monkeypatch):
+  monkeypatch.chdir(tmp_path)  # MuJoCo writes its instability warnings to MUJOCO_LOG.TXT in the working directory.
+  first, second = _seeded_rewards(backend, steps), _seeded_rewards(backend, steps)
+  assert first.shape == (steps, NUM_ENVS) and torch.isfinite(first).all()
+  assert torch.equal(first, second)
