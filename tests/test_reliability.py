@@ -33,7 +33,7 @@ from myodex_warp.sim import mixed as mixed_lib
 from myodex_warp.sim.physics import PhysicsCfg, WarpPhysics
 from myodex_warp.tasks import registry
 from myodex_warp.training import runner as runner_lib
-from myodex_warp.training.config import cpu_preset
+from myodex_warp.training.config import TrainCfg, cpu_preset
 
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = ("cup-drink1", "airplane-fly1")
@@ -55,6 +55,15 @@ def train_args(log_root: Path, run_name: str, iterations: int, tasks: tuple[str,
     "--runner.log-root", str(log_root),
     "--runner.run-name", run_name,
   ]  # fmt: skip
+
+
+def tiny_cfg(log_root: Path, run_name: str, iterations: int) -> TrainCfg:
+  """The config of `train_args` for runs in this process."""
+  cfg = cpu_preset(TASKS)
+  cfg.env.num_envs, cfg.env.physics.nthread = NUM_ENVS, 2
+  cfg.runner.num_steps_per_env, cfg.runner.max_samples, cfg.runner.max_iterations = STEPS, 0, iterations
+  cfg.runner.log_root, cfg.runner.run_name = str(log_root), run_name
+  return cfg
 
 
 def run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
@@ -132,9 +141,13 @@ def test_cli_device_errors(tmp_path):
 def concurrent_runs(tmp_path_factory) -> Path:
   """Two tiny training runs started at once under one log root, each in its own run directory."""
   root = tmp_path_factory.mktemp("concurrent")
-  command = [sys.executable, "train/multitask.py"]
-  procs = {name: subprocess.Popen([*command, *train_args(root, name, 2)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for name in ("a", "b")}
-  for name, proc in procs.items():
+  procs = [
+    subprocess.Popen(
+      [sys.executable, "train/multitask.py", *train_args(root, name, 2)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    for name in ("a", "b")
+  ]
+  for proc in procs:
     output = proc.communicate(timeout=240)[0]
     assert proc.returncode == 0, output[-2000:]
   return root
@@ -179,6 +192,8 @@ def test_eval_refuses_a_checkpoint_that_does_not_fit(concurrent_runs, tmp_path):
   bad_actions = _altered_checkpoint(concurrent_runs / "a", tmp_path / "actions.pt", num_actions=40)
   out = run("eval", "--checkpoint", str(bad_actions), "--tasks", "cup-drink1", "--episodes", "1", "--json", str(tmp_path / "eval"))
   assert_one_line_error(out, 2, "myodex: error: ", "the checkpoint has 40 actions but the environment has 45")
+  out = run("eval", "--checkpoint", str(tmp_path / "none.pt"))
+  assert_one_line_error(out, 2, f"myodex: error: checkpoint '{tmp_path / 'none.pt'}' does not exist")
   truncated = tmp_path / "truncated.pt"
   truncated.write_bytes((concurrent_runs / "a" / "latest.pt").read_bytes()[:1000])
   out = run("eval", "--checkpoint", str(truncated))
@@ -212,11 +227,12 @@ def test_killed_run_resumes_from_its_last_complete_checkpoint(tmp_path):
 
   lines = metrics.read_text().splitlines()
   records = [json.loads(line) for line in lines]
-  checkpoints = sorted(run_dir.glob("*.pt"))
-  iterations = {p.name: torch.load(p, map_location="cpu", weights_only=False)["infos"]["iteration"] for p in checkpoints}
-  stopped = iterations["latest.pt"]
-  assert sorted(iterations) == sorted(["latest.pt", *(f"model_{i}.pt" for i in range(1, stopped + 1))]), (delay, iterations)
-  # The run writes an iteration's metrics line before its checkpoint, so it may have died between the two.
+  iterations = {p.name: torch.load(p, map_location="cpu", weights_only=False)["infos"]["iteration"] for p in run_dir.glob("*.pt")}
+  stopped = iterations.pop("latest.pt")
+  # An iteration appends its metrics line, then writes model_<it>.pt, then latest.pt: the run may have died
+  # between any two of them, so one iteration past latest.pt may be on disk, each file complete.
+  assert iterations == {f"model_{i}.pt": i for i in range(1, len(iterations) + 1)}, (delay, iterations)
+  assert len(iterations) in (stopped, stopped + 1), (delay, stopped, iterations)
   assert [r["iteration"] for r in records] in ([*range(1, stopped + 1)], [*range(1, stopped + 2)]), (delay, lines)
 
   total = stopped + 2
@@ -245,16 +261,19 @@ def test_training_carries_on_when_a_world_blows_up(tmp_path, monkeypatch):
 
   monkeypatch.setattr(MyoDexEnv, "step", blowing_up_step)
   monkeypatch.chdir(tmp_path)  # MuJoCo writes its instability warnings to MUJOCO_LOG.TXT in the working directory.
-  cfg = cpu_preset(TASKS)
-  cfg.env.num_envs, cfg.runner.num_steps_per_env, cfg.runner.max_samples, cfg.runner.max_iterations = NUM_ENVS, STEPS, 0, 2
-  cfg.env.physics.nthread = 2
-  cfg.runner.log_root, cfg.runner.run_name = str(tmp_path), "nan"
-  result = runner_lib.train(cfg)
+  result = runner_lib.train(tiny_cfg(tmp_path, "nan", 2))
   assert result.progress.iteration == 2 and float(envs[-1].nonfinite_total) == 1.0
   records = runner_lib.read_jsonl(result.run_dir / "metrics.jsonl")
   assert [r["iteration"] for r in records] == [1, 2] and all(math.isfinite(r["step_reward"]) for r in records)
   actor = runner_lib.load_checkpoint(result.checkpoint)["actor_state_dict"]
   assert all(torch.isfinite(v).all() for v in actor.values())
+
+
+def test_training_reports_overflowing_buffers(tmp_path):
+  cfg = tiny_cfg(tmp_path, "overflow", 1)
+  cfg.env.physics = PhysicsCfg(backend="warp", nconmax=2, njmax=10)
+  with pytest.warns(UserWarning, match=r"buffers overflowed .*--physics.nconmax \(now 2 per world\)"):
+    runner_lib.train(cfg)
 
 
 def _wineglass_physics(cfg: PhysicsCfg) -> tuple[WarpPhysics, scene.TaskScene]:
@@ -267,7 +286,9 @@ def _wineglass_physics(cfg: PhysicsCfg) -> tuple[WarpPhysics, scene.TaskScene]:
 
 
 def test_tiny_contact_buffers_are_reported():
-  overflow = _wineglass_physics(PhysicsCfg(backend="warp", nconmax=2, njmax=10))[0].overflow()
+  physics = _wineglass_physics(PhysicsCfg(backend="warp", nconmax=2, njmax=10))[0]
+  with pytest.warns(UserWarning, match="buffers overflowed"):
+    overflow = physics.overflow()
   assert overflow.overflowed
   assert any("--physics.nconmax (now 2 per world)" in m and "--physics.njmax (now 10)" in m for m in overflow.messages)
 

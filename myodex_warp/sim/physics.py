@@ -189,7 +189,8 @@ class WarpPhysics:
     """Reads and clears MuJoCo Warp's per-world overflow bitmask and the buffer counters.
 
     It synchronises with the device, so call it once per iteration, not per step. Reaching the solver's
-    iteration limit is not an overflow and is ignored.
+    iteration limit is not an overflow and is ignored. An overflow is also issued as a warning, as
+    MujocoPhysics does for a full arena.
     """
     from mujoco_warp._src.types import OverflowType
 
@@ -204,6 +205,7 @@ class WarpPhysics:
         f"MuJoCo Warp buffers overflowed ({', '.join(names)}): results are wrong; raise --physics.nconmax "
         f"(now {self.cfg.nconmax} per world), --physics.njmax (now {self.cfg.njmax}) or --physics.naccdmax"
       )
+      warnings.warn(out.messages[0], stacklevel=2)
     return out
 
 

@@ -5,7 +5,7 @@ A run directory `<log_root>/<run_name>/` holds:
 - `config.json`: the resolved TrainCfg (`dataclasses.asdict`);
 - `versions.json`: python, torch, mujoco, mujoco_warp, warp and rsl_rl versions and the git revision (`dirty`
   when the work tree has changes; "unknown" outside git);
-- TensorBoard event files;
+- TensorBoard event files, with the physics' contact and constraint counts (`Physics/ncon_max`, `Physics/nefc_max`);
 - `metrics.jsonl`: one line per iteration with the keys `iteration` (iterations done), `samples` (environment
   samples done), `wall_time` (s of training, summed over resumed sessions), `samples_per_s`, `mean_reward`
   (mean return of the episodes finished in the iteration; null if none), `step_reward` (mean reward per step),
@@ -407,6 +407,8 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
     if bool(nan_seen):
       raise MyoDexError(f"the environment returned NaN observations or rewards in iteration {progress.iteration + 1}")
     losses = alg.update()
+    # Once per iteration, as it synchronises with the device; the backends warn about buffers that overflowed.
+    overflow = env.physics.overflow()
     dt = time.time() - start
     progress.iteration += 1
     progress.samples += n
@@ -415,6 +417,8 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
     record = _metrics_record(progress, dt, n, returns.pop(), step_reward, vec_env.last_metrics)
     append_jsonl(run_dir / METRICS, record)
     _log_tensorboard(writer, progress.iteration, record, losses, alg, extras.get("log", {}))
+    writer.add_scalar("Physics/ncon_max", overflow.ncon_max, progress.iteration)
+    writer.add_scalar("Physics/nefc_max", overflow.nefc_max, progress.iteration)
     print(_progress_line(record, total), flush=True)
     if progress.iteration % cfg.runner.save_interval == 0 or progress.iteration == total:
       checkpoint = save(runner, run_dir, progress.iteration, infos())
