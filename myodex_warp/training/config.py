@@ -190,8 +190,9 @@ def paper_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
 def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
   """Thousands of worlds on one GPU: 4096 worlds × 24 steps, adaptive lr 3e-4, 4 mini-batches.
 
-  Chosen for wall clock on one H100 by analogy with massively parallel legged-robot PPO; not measured yet.
-  The budget equals the paper's 51.2 M samples.
+  Chosen by analogy with massively parallel legged-robot PPO. On one H100 it trains at about 34.5 k samples/s
+  at 4096 worlds and 43.4 k at 8192 (docs/performance.md); whether it learns as well as the paper preset has not
+  been measured. The budget equals the paper's 51.2 M samples.
   """
   return TrainCfg(
     env=EnvCfg(tasks=tuple(tasks), num_envs=4096, device="cuda"),
