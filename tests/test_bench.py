@@ -17,5 +17,5 @@ def test_bench_cpu_writes_documented_json(tmp_path):
   assert set(rows) == {"mujoco", "warp", "train", "rollout"}
   for row in rows.values():
     assert row["tasks"] == "cup-drink1" and row["nworld"] == 2 and row["env_steps_per_s"] > 0
-  assert rows["warp"]["raw_steps_per_s"] > 0 and rows["warp"]["overflow"] == []
+  assert rows["warp"]["raw_steps_per_s"] > 0 and rows["mujoco"]["raw_steps_per_s"] > 0 and rows["warp"]["overflow"] == []
   assert rows["warp"]["env_over_raw"] == rows["warp"]["env_steps_per_s"] / rows["warp"]["raw_steps_per_s"]

@@ -313,3 +313,32 @@ def test_observation_noise_touches_only_the_object_position():
   noises = np.stack(noises)
   assert 2.5e-3 < noises.std() < 1e-2
   assert np.abs(noises[0] - noises[1]).min() > 0.0
+
+
+def test_mujoco_fatal_error_in_one_world_resets_that_world(tmp_path, monkeypatch):
+  """MuJoCo C can give up on a degenerate state (mju_error raises FatalError); that world is reset and counted."""
+  monkeypatch.chdir(tmp_path)
+  env = make_env(backend="mujoco")
+  zero = torch.zeros(env.num_envs, NU)
+  env.step(zero)
+  # Every world holds a different task here, so world 1's model is its own.
+  doomed = env.physics._models[1]
+  assert sum(m is doomed for m in env.physics._models) == 1
+  real_step = mujoco.mj_step
+
+  def step(m, d, nstep=1):
+    if m is doomed:
+      raise mujoco.FatalError("mju_makeFrame: xaxis of contact frame undefined")
+    real_step(m, d, nstep=nstep)
+
+  monkeypatch.setattr(mujoco, "mj_step", step)
+  result = env.step(zero)
+  monkeypatch.setattr(mujoco, "mj_step", real_step)
+  np.testing.assert_array_equal(result.terminated.numpy(), [False, True, False, False])
+  assert result.reward[1] == -2.0 and torch.isfinite(result.obs["policy"]).all()
+  np.testing.assert_array_equal(env.step_count.numpy(), [2, 0, 2, 2])
+  qpos = env.physics.qpos.numpy()
+  np.testing.assert_array_equal(qpos[1], pregrasp(env)[1].astype(qpos.dtype))
+  assert float(env.nonfinite_total) == 1.0
+  env.step(zero)
+  assert torch.isfinite(env.physics.qpos).all()

@@ -3,8 +3,9 @@
 Every figure of one run comes from the same machine and the same models, so ratios between rows are
 meaningful; absolute numbers name the device they ran on. For each batch size and task set it measures
 
-  raw_warp      mujoco_warp.step on the env's own mixed model (10 steps per control step, graph-captured on CUDA)
   env           MyoDexEnv.step control steps/s with random actions, on each requested physics backend
+  raw           that backend's physics step alone (10 physics steps per control step; on CUDA the captured
+                graph of mujoco_warp.step) on the env's own model and states
   rollout       MuJoCo C `mujoco.rollout` on all CPU cores, the same scenes and the same control rate
   memory        peak GPU memory per world (CUDA only)
 
@@ -14,6 +15,7 @@ and prints a table and writes JSON. Physics steps/s are control steps/s times 10
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import time
@@ -24,8 +26,9 @@ import numpy as np
 import torch
 
 from myodex_warp.envs.config import EnvCfg
-from myodex_warp.envs.myodex_env import NU, MyoDexEnv
+from myodex_warp.envs.myodex_env import NU, MyoDexEnv, actions_to_ctrl
 from myodex_warp.errors import MyoDexError
+from myodex_warp.mdp.terminations import TerminationCfg
 from myodex_warp.sim.physics import PhysicsCfg, check_device
 
 
@@ -44,6 +47,9 @@ class BenchArgs:
   """Timed control steps per measurement (after warm-up)."""
   warmup: int = 3
   rollout_baseline: bool = True
+  episode_resets: bool = False
+  """Let episodes terminate and reset while timing the env (training-like); off, the worlds run from their
+  pre-grasp without resets, the same trajectory shape as the rollout baseline."""
   profile_steps: int = 0
   """On CUDA, env steps to profile per batch with torch.profiler (CUPTI sees every kernel, MuJoCo Warp's
   graph-launched ones too); the table of kernels by GPU time is written beside `out`. 0 skips."""
@@ -68,29 +74,52 @@ def _sync(device: str):
 
 
 def bench_env(tasks: str, nworld: int, device: str, backend: str, args: BenchArgs) -> dict:
-  """Env control steps/s, and raw MuJoCo Warp steps/s of the same model when the backend is warp."""
+  """Env control steps/s, and raw physics steps/s of the same backend and model on the env's own states.
+
+  Without `episode_resets`, termination and time-out are switched off for the measurement, so every world runs
+  from its pre-grasp without a reset, as the rollout baseline does; with it, random-policy episodes end after a
+  dozen steps and restart from the contact-heavy pre-grasp, as in training.
+  """
   physics = PhysicsCfg(backend=backend, nconmax=args.nconmax, njmax=args.njmax)
-  env = MyoDexEnv(EnvCfg(tasks=(tasks,), num_envs=nworld, device=device, physics=physics))
-  actions = torch.rand(args.warmup + args.steps, nworld, NU, device=device) * 2 - 1
+  cfg = EnvCfg(tasks=(tasks,), num_envs=nworld, device=device, physics=physics)
+  if not args.episode_resets:
+    cfg.episode_length = args.warmup + 2 * args.steps + args.profile_steps + 1
+    cfg.terminations = TerminationCfg(object_fail=math.inf, hand_fail=math.inf)
+  env = MyoDexEnv(cfg)
+  generator = torch.Generator(device=device).manual_seed(0)
+  actions = torch.rand(args.warmup + args.steps, nworld, NU, device=device, generator=generator) * 2 - 1
   sync = _sync(device)
   for k in range(args.warmup):
     env.step(actions[k])
-  it = iter(actions[args.warmup :])
+  # Env and raw physics are timed over the same trajectory: from the pre-grasp, under the same controls.
+  env.reset()
+  timed = actions[args.warmup :]
+  it = iter(timed)
   seconds = _timed(lambda: env.step(next(it)), args.steps, sync)
-  row = {"tasks": tasks, "nworld": nworld, "backend": backend, "env_steps_per_s": nworld * args.steps / seconds}
+  row = {"tasks": tasks, "nworld": nworld, "backend": backend, "episode_resets": args.episode_resets, "env_steps_per_s": nworld * args.steps / seconds}
   if args.profile_steps > 0 and device.startswith("cuda"):
     row["profile"] = _profile(env, actions[: args.profile_steps], Path(args.out).with_name(f"{Path(args.out).stem}_profile_{tasks}_{nworld}.txt"))
-  if backend == "warp":
-    p = env.physics
-    seconds = _timed(p.step, args.steps, sync)
-    row["raw_steps_per_s"] = nworld * args.steps / seconds
-    row["env_over_raw"] = row["env_steps_per_s"] / row["raw_steps_per_s"]
-    overflow = p.overflow()
-    row["overflow"] = overflow.messages
-    row["ncon_max_total"] = overflow.ncon_max
-    row["nefc_max"] = overflow.nefc_max
+  p = env.physics
+  env.reset()
+  ctrls = iter([env.actions_to_ctrl(a).to(p.ctrl.device) for a in timed])
+
+  def raw_step():
+    p.ctrl.copy_(next(ctrls))
+    p.step()
+
+  seconds = _timed(raw_step, args.steps, sync)
+  row["raw_steps_per_s"] = nworld * args.steps / seconds
+  row["env_over_raw"] = row["env_steps_per_s"] / row["raw_steps_per_s"]
+  overflow = p.overflow()
+  row["overflow"] = overflow.messages
+  row["ncon_max_total"] = overflow.ncon_max
+  row["nefc_max"] = overflow.nefc_max
   if device.startswith("cuda"):
-    row["peak_memory_per_world_mb"] = torch.cuda.max_memory_allocated() / nworld / 2**20
+    import warp as wp
+
+    # MuJoCo Warp allocates from Warp's memory pool, which torch's allocator statistics do not see.
+    peak = wp.get_mempool_used_mem_high(device) + torch.cuda.max_memory_allocated(device)
+    row["peak_memory_per_world_mb"] = peak / nworld / 2**20
   return row
 
 
@@ -108,7 +137,7 @@ def _profile(env: MyoDexEnv, actions: torch.Tensor, path: Path) -> str:
 
 
 def bench_rollout(tasks: str, nworld: int, args: BenchArgs) -> dict:
-  """MuJoCo C `mujoco.rollout` on all cores from the pre-grasp with random controls at the control rate."""
+  """MuJoCo C `mujoco.rollout` on all cores from the pre-grasp, under the env's timed controls (no resets)."""
   import mujoco
   from mujoco import rollout
 
@@ -127,9 +156,13 @@ def bench_rollout(tasks: str, nworld: int, args: BenchArgs) -> dict:
     d = mujoco.MjData(models[w])
     d.qpos[:] = scenes[t].qpos_init
     mujoco.mj_getState(models[w], d, state[w], spec)
-  rng = np.random.default_rng(0)
+  # The env's timed actions (same seed) mapped to controls as the env maps them, held for 10 physics steps.
+  generator = torch.Generator().manual_seed(0)
+  actions = (torch.rand(args.warmup + args.steps, nworld, NU, generator=generator) * 2 - 1)[args.warmup :]
+  muscle = torch.tensor(models[0].actuator_dyntype == mujoco.mjtDyn.mjDYN_MUSCLE)
+  ctrl = actions_to_ctrl(actions, muscle).permute(1, 0, 2).double().numpy()
   nstep = 10 * args.steps
-  control = np.repeat(rng.uniform(0, 1, (nworld, args.steps, models[0].nu)), 10, axis=1)
+  control = np.repeat(ctrl, 10, axis=1)
   with rollout.Rollout(nthread=nthread) as r:
     r.rollout(models, data, state, control[:, :10], nstep=10)
     start = time.perf_counter()

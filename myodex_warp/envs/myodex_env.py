@@ -56,6 +56,13 @@ def assign_worlds(ntask: int, num_envs: int, weights: tuple[float, ...] = ()) ->
   return np.repeat(np.arange(ntask), counts)[np.argsort(position, kind="stable")]
 
 
+def actions_to_ctrl(actions: torch.Tensor, muscle: torch.Tensor) -> torch.Tensor:
+  """(..., 45) actions in [-1, 1] to controls: a sigmoid for the muscles (`muscle` (45,) bool), the raw value
+  for the arm actuators, which MuJoCo clamps to their ctrlrange."""
+  a = actions.clamp(-1.0, 1.0)
+  return torch.where(muscle, torch.sigmoid(5.0 * (a - 0.5)), a)
+
+
 @dataclass
 class StepResult:
   """What `MyoDexEnv.step` returns; every tensor has nworld rows."""
@@ -143,9 +150,7 @@ class MyoDexEnv:
   # Stepping -------------------------------------------------------------------------------------------------
 
   def actions_to_ctrl(self, actions: torch.Tensor) -> torch.Tensor:
-    """(nworld, 45) actions in [-1, 1] to controls: a sigmoid for the muscles, the raw value for the arm."""
-    a = actions.clamp(-1.0, 1.0)
-    return torch.where(self._muscle, torch.sigmoid(5.0 * (a - 0.5)), a)
+    return actions_to_ctrl(actions, self._muscle)
 
   def reset(self) -> dict[str, torch.Tensor]:
     """Resets every world to its task's pre-grasp and returns the observations."""

@@ -30,6 +30,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import os
+import threading
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -209,11 +210,10 @@ class WarpPhysics:
     return out
 
 
-# MjData fields the mirrors hold (time aside, a scalar of MjData): those read into MjData before a step and
-# those written back after it. qpos, qvel, act and ctrl are both, so that writes to the tensors change the
-# state as they do on MuJoCo Warp.
-_STATE_FIELDS = ("qpos", "qvel", "act", "ctrl")
-_OUTPUT_FIELDS = _STATE_FIELDS + ("actuator_force", "ten_length", "xipos", "ximat")
+# MjData fields a world's state lives in between steps: read into an MjData before a step, written back after.
+_STATE_FIELDS = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart")
+# Fields only written back: what the task terms and tests read of the last step.
+_RESULT_FIELDS = ("actuator_force", "ten_length", "xipos", "ximat")
 _ARENA_WARNINGS = {mujoco.mjtWarning.mjWARN_CONTACTFULL: "contacts", mujoco.mjtWarning.mjWARN_CNSTRFULL: "constraints"}
 
 
@@ -221,13 +221,14 @@ class MujocoPhysics:
   """MuJoCo C on every CPU core over the worlds of a mixed model; see the module docstring for the tensors.
 
   World w steps `mixed.singles[mixed.world_object[w]]`, the exact model of its task, whose body ids are those
-  of the mixed model. A thread pool steps one chunk of worlds a thread with `mj_step(m, d, nstep)` on
-  persistent MjData; the bindings release the GIL there, so 2 threads ran 1.9 times as fast as one. Measured
-  on 2 cores at 16 and 64 worlds, this matched `mujoco.rollout.Rollout` within the noise (1,500-1,900
-  control steps/s each, rollout without the final kinematics), and it was kept because a rollout restarts
-  from states each call: it loses the solver warmstart, so it would not equal plain `mj_step`, and it keeps
-  neither the actuator forces of the last physics step nor the kinematics, which would cost a pass more.
-  One chunk a thread was as fast as a task a world.
+  of the mixed model. Each world's state (qpos, qvel, act, ctrl, the solver warmstart, time) lives in numpy
+  mirrors; a thread pool steps chunks of worlds, loading each world into its thread's MjData for that object,
+  calling `mj_step(m, d, nstep)` (the bindings release the GIL) and writing the state back. This is
+  `mj_step` on a persistent MjData, to the last bit, with a working set of one MjData per thread and object
+  instead of one per world: each MjData of this scene reserves a 57 MB arena, and on 2 cores at 64 pretrain14
+  worlds the shared MjData ran 899 against 783 control steps/s on one thread (`mujoco.rollout` works the same
+  way). A few chunks per thread balance the load: worlds of different objects cost up to 2x each other (a
+  wineglass has 34 convex pieces, an airplane 8); four chunks a thread ran 1,575 against 1,330 ctrl/s.
   """
 
   def __init__(self, mixed: MixedModel, device: str, cfg: PhysicsCfg):
@@ -245,12 +246,14 @@ class MujocoPhysics:
     # the blow-up from the env's non-finite check; MuJoCo Warp has no auto-reset, so both backends now keep NaN.
     for model in models:
       model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
-    self._models = [models[o] for o in mixed.world_object]
-    self._datas = [mujoco.MjData(m) for m in self._models]
-    first = self._datas[0]
-    self._arrays = {name: np.zeros((self.nworld, *getattr(first, name).shape)) for name in _OUTPUT_FIELDS}
+    self._object_of_world = np.asarray(mixed.world_object)
+    self._models = [models[o] for o in self._object_of_world]
+    probe = mujoco.MjData(models[0])
+    self._arrays = {name: np.zeros((self.nworld, *getattr(probe, name).shape)) for name in _STATE_FIELDS + _RESULT_FIELDS}
     self._arrays["ximat"] = self._arrays["ximat"].reshape(self.nworld, -1, 3, 3)
     self._time = np.zeros(self.nworld)
+    self._ncon = np.zeros(self.nworld, dtype=np.int64)
+    self._nefc = np.zeros(self.nworld, dtype=np.int64)
     view = torch.from_numpy
     self.qpos = view(self._arrays["qpos"])
     self.qvel = view(self._arrays["qvel"])
@@ -261,48 +264,68 @@ class MujocoPhysics:
     self.ximat = view(self._arrays["ximat"])
     self.ten_length = view(self._arrays["ten_length"])
     self.time = view(self._time)
-    # Per world, the (mirror row, MjData array) pairs to copy, built once so a step only calls np.copyto.
-    self._inputs = [tuple((self._arrays[n][w], getattr(d, n)) for n in _STATE_FIELDS) for w, d in enumerate(self._datas)]
-    self._outputs = [
-      tuple((self._arrays[n][w], getattr(d, n).reshape(self._arrays[n][w].shape)) for n in _OUTPUT_FIELDS)
-      for w, d in enumerate(self._datas)
-    ]
+    self._warmstart = self._arrays["qacc_warmstart"]
     if cfg.nthread is not None and cfg.nthread < 1:
       raise MyoDexError(f"--physics.nthread must be at least 1 or unset (every CPU core), got {cfg.nthread}")
     nthread = min(cfg.nthread or os.cpu_count() or 1, self.nworld)
-    self._chunks = np.array_split(np.arange(self.nworld), nthread)
+    self._chunks = np.array_split(np.arange(self.nworld), min(self.nworld, 4 * nthread))
     self._pool = ThreadPoolExecutor(nthread, thread_name_prefix="mujoco-physics")
+    self._local = threading.local()
+    self._all_datas: list[mujoco.MjData] = []
+    self._lock = threading.Lock()
     # Every world starts at its model's qpos0 with zero velocity, as MuJoCo Warp's make_data does.
-    for w in range(self.nworld):
-      self._store(w)
+    self.qpos.copy_(torch.from_numpy(np.stack([m.qpos0 for m in self._models])))
     self.forward()
 
-  def _load(self, w: int) -> None:
-    for mirror, data in self._inputs[w]:
-      np.copyto(data, mirror)
-    self._datas[w].time = self._time[w]
+  def _data(self, w: int) -> mujoco.MjData:
+    """This thread's MjData for world w's object, made on first use."""
+    datas = getattr(self._local, "datas", None)
+    if datas is None:
+      datas = self._local.datas = {}
+    obj = int(self._object_of_world[w])
+    if obj not in datas:
+      datas[obj] = mujoco.MjData(self._models[w])
+      with self._lock:
+        self._all_datas.append(datas[obj])
+    return datas[obj]
 
-  def _store(self, w: int) -> None:
-    for mirror, data in self._outputs[w]:
-      np.copyto(mirror, data)
-    self._time[w] = self._datas[w].time
+  def _load(self, w: int, d: mujoco.MjData) -> None:
+    for name in _STATE_FIELDS:
+      np.copyto(getattr(d, name), self._arrays[name][w])
+    d.time = self._time[w]
+
+  def _store(self, w: int, d: mujoco.MjData) -> None:
+    for name in _STATE_FIELDS + _RESULT_FIELDS:
+      np.copyto(self._arrays[name][w], getattr(d, name).reshape(self._arrays[name][w].shape))
+    self._time[w] = d.time
+    self._ncon[w] = d.ncon
+    self._nefc[w] = d.nefc
 
   def _step_world(self, w: int) -> None:
-    m, d = self._models[w], self._datas[w]
-    self._load(w)
-    mujoco.mj_step(m, d, nstep=self.cfg.nsubstep)
+    m, d = self._models[w], self._data(w)
+    self._load(w, d)
+    try:
+      mujoco.mj_step(m, d, nstep=self.cfg.nsubstep)
+    except mujoco.FatalError:
+      # A degenerate state can make MuJoCo give up (e.g. "xaxis of contact frame undefined"). The world is
+      # reported as non-finite, which the environment resets and counts, rather than ending the whole batch.
+      mujoco.mj_resetData(m, d)
+      self._store(w, d)
+      self.qpos[w] = float("nan")
+      return
     # mj_step leaves the kinematics of the state before its last integration; refresh them so that the
     # task terms read the pose of the new qpos, as MyoSuite does after its mj_forward.
     mujoco.mj_kinematics(m, d)
-    self._store(w)
+    self._store(w, d)
 
   def _kinematics_world(self, w: int) -> None:
-    self._load(w)
-    mujoco.mj_kinematics(self._models[w], self._datas[w])
-    self._store(w)
+    m, d = self._models[w], self._data(w)
+    self._load(w, d)
+    mujoco.mj_kinematics(m, d)
+    self._store(w, d)
 
   def _run(self, work, chunks) -> None:
-    """Runs `work(w)` for every world of `chunks`, one chunk a thread, and re-raises the first error."""
+    """Runs `work(w)` for every world of `chunks`, a chunk at a time per thread, and re-raises the first error."""
     for _ in self._pool.map(lambda chunk: [work(int(w)) for w in chunk], chunks):
       pass
 
@@ -316,16 +339,20 @@ class MujocoPhysics:
     """
     if mask.dtype != torch.bool or tuple(mask.shape) != (self.nworld,):
       raise MyoDexError(f"set_state takes a bool mask of shape ({self.nworld},), got {mask.dtype} of shape {tuple(mask.shape)}")
-    self.qpos[mask] = qpos[mask].to(self.qpos.dtype)
-    self.qvel[mask] = qvel[mask].to(self.qvel.dtype)
-    self.act[mask] = 0.0
-    self.ctrl[mask] = 0.0
-    self.time[mask] = 0.0
-    # mj_resetData also clears what the mirrors do not hold: the solver warmstart and the warning counters.
     selected = np.flatnonzero(mask.numpy())
+    # Most steps reset no world; those return before touching the mirrors or the thread pool.
+    if selected.size == 0:
+      return
+    rows = torch.from_numpy(selected)
+    self.qpos[rows] = qpos[rows].to(self.qpos.dtype)
+    self.qvel[rows] = qvel[rows].to(self.qvel.dtype)
+    self.act[rows] = 0.0
+    self.ctrl[rows] = 0.0
+    self.time[rows] = 0.0
+    self._warmstart[selected] = 0.0
+    # The kinematics of a few worlds cost less than handing them to the thread pool.
     for w in selected:
-      mujoco.mj_resetData(self._models[w], self._datas[w])
-    self._run(self._kinematics_world, np.array_split(selected, len(self._chunks)))
+      self._kinematics_world(int(w))
 
   def forward(self) -> None:
     """Recomputes the kinematics of the current qpos of every world."""
@@ -337,15 +364,14 @@ class MujocoPhysics:
     MuJoCo C sizes contacts and constraints in each MjData's arena, so nothing overflows a fixed buffer; a full
     arena drops contacts or constraints with a warning instead, which is reported (and cleared) here.
     """
-    out = Overflow(ncon_max=max(d.ncon for d in self._datas), nefc_max=max(d.nefc for d in self._datas))
+    out = Overflow(ncon_max=int(self._ncon.max()), nefc_max=int(self._nefc.max()))
     for warning, what in _ARENA_WARNINGS.items():
-      full = [w for w, d in enumerate(self._datas) if d.warning[warning].number > 0]
-      for w in full:
-        self._datas[w].warning[warning].number = 0
-      if full:
+      count = sum(d.warning[warning].number for d in self._all_datas)
+      for d in self._all_datas:
+        d.warning[warning].number = 0
+      if count:
         out.messages.append(
-          f"MuJoCo C's arena filled in {len(full)} worlds (first {full[0]}) and dropped {what}: results are wrong; "
-          "raise the scene's <size memory=...>"
+          f"MuJoCo C's arena filled {count} times and dropped {what}: results are wrong; raise the scene's <size memory=...>"
         )
     for message in out.messages:
       warnings.warn(message, stacklevel=2)
