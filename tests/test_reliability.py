@@ -34,27 +34,15 @@ from myodex_warp.sim.physics import PhysicsCfg, WarpPhysics
 from myodex_warp.tasks import registry
 from myodex_warp.training import runner as runner_lib
 from myodex_warp.training.config import TrainCfg, cpu_preset
+from tiny_runs import ROOT, STEPS, TASKS, tiny_args
 
-ROOT = Path(__file__).resolve().parents[1]
-TASKS = ("cup-drink1", "airplane-fly1")
 NUM_ENVS = 4
-STEPS = 8
 SAMPLES = NUM_ENVS * STEPS
 
 
 def train_args(log_root: Path, run_name: str, iterations: int, tasks: tuple[str, ...] = TASKS) -> list[str]:
   """Flags of a tiny training run that saves a checkpoint every iteration."""
-  return [
-    "--device", "cpu",
-    "--env.tasks", *tasks,
-    "--env.num-envs", str(NUM_ENVS),
-    "--runner.num-steps-per-env", str(STEPS),
-    "--runner.max-samples", "0",
-    "--runner.max-iterations", str(iterations),
-    "--runner.save-interval", "1",
-    "--runner.log-root", str(log_root),
-    "--runner.run-name", run_name,
-  ]  # fmt: skip
+  return tiny_args(log_root, run_name, tasks, iterations, num_envs=NUM_ENVS, save_interval=1)
 
 
 def tiny_cfg(log_root: Path, run_name: str, iterations: int) -> TrainCfg:

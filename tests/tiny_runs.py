@@ -12,17 +12,26 @@ STEPS = 8
 SAMPLES = NUM_ENVS * STEPS
 
 
-def tiny_args(log_root: Path, run_name: str, tasks: tuple[str, ...] = TASKS, iterations: int = 2) -> list[str]:
-  return [
+def tiny_args(
+  log_root: Path,
+  run_name: str,
+  tasks: tuple[str, ...] = TASKS,
+  iterations: int = 2,
+  num_envs: int = NUM_ENVS,
+  save_interval: int | None = None,
+) -> list[str]:
+  """Flags of a tiny training run; `save_interval` 1 checkpoints every iteration."""
+  args = [
     "--device", "cpu",
     "--env.tasks", *tasks,
-    "--env.num-envs", str(NUM_ENVS),
+    "--env.num-envs", str(num_envs),
     "--runner.num-steps-per-env", str(STEPS),
     "--runner.max-samples", "0",
     "--runner.max-iterations", str(iterations),
     "--runner.log-root", str(log_root),
     "--runner.run-name", run_name,
   ]  # fmt: skip
+  return args + (["--runner.save-interval", str(save_interval)] if save_interval else [])
 
 
 def script(name: str):
