@@ -10,6 +10,7 @@
   myodex noise --evals F... --out F.png        success against observation noise
   myodex report --runs DIR... --out F.md       Markdown tables of evaluations beside the paper's, with figures
   myodex bench                                 throughput of physics, env and training
+  myodex parity --checkpoint C ... --out F     whether --ccd-iterations N keeps success, error, orientation within seed noise
 
 Every command's flags come from a dataclass through tyro (`myodex COMMAND --help`). Bad input ends with one
 line naming the bad value and what is accepted, and exit code 2; no traceback.
@@ -114,6 +115,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
   "noise": ("myodex_warp.analysis.noise", "NoiseArgs", "main"),
   "report": ("myodex_warp.analysis.report", "ReportArgs", "main"),
   "bench": ("myodex_warp.bench.run", "BenchArgs", "main"),
+  "parity": ("myodex_warp.bench.parity", "ParityArgs", "main"),
 }
 
 

@@ -40,15 +40,19 @@ def load_policy(data: dict, env: MyoDexEnv, where: str) -> MLPModel:
   return actor.eval()
 
 
-def run_episodes(env: MyoDexEnv, actor: MLPModel) -> dict[str, dict[str, float]]:
-  """Resets every world, runs `episode_length` deterministic steps; per-task metrics of the finished episodes."""
+def run_episodes(env: MyoDexEnv, actor: MLPModel, stochastic: bool = False) -> dict[str, dict[str, float]]:
+  """Resets every world, runs `episode_length` steps; per-task metrics of the finished episodes.
+
+  The actions are the Gaussian's mean, or with `stochastic` samples from it drawn from torch's global random
+  number generator (seed it with `torch.manual_seed` for a repeatable run).
+  """
   # The adapter reports (and so clears) the episode metrics once every `log_interval` steps: once, at the end.
   vec = RslRlVecEnv(env, log_interval=env.cfg.episode_length)
   obs = vec.reset()
   env.pop_metrics()
   with torch.inference_mode():
     for _ in range(env.cfg.episode_length):
-      obs, _, _, _ = vec.step(actor(obs))
+      obs, _, _, _ = vec.step(actor(obs, stochastic_output=stochastic))
   return vec.last_metrics
 
 

@@ -1,0 +1,202 @@
+"""`myodex parity`: whether a physics setting that changes the dynamics moves a policy's task metrics.
+
+A setting such as a lower `opt.ccd_iterations` makes the physics faster but not bit-identical, so it is
+accepted only when the task metrics do not move: same policy, same seeds, success within noise. The
+deterministic evaluation of `myodex eval` (the Gaussian's mean from fixed pre-grasps) has no noise to compare
+a difference against, so this check runs the checkpoint's stochastic policy instead. For every seed it calls
+`torch.manual_seed(seed)` and runs one full episode per world (`episodes` worlds per task) with actions
+sampled from the Gaussian, once with the baseline setting and once with the candidate, each on an
+environment of its own.
+
+For each metric (success, error, orientation; the mean over tasks) it reports the mean over seeds of each
+setting, the difference candidate - baseline and its standard error sqrt(var_b / K + var_c / K) from the
+sample variances over the K seeds; the difference is within noise when |diff| <= 2 se. The verdict `parity`
+holds when all three are. The document (`"format": "myodex-parity/1"`) also holds every run's per-task
+metrics, the per-task success differences and the wall-clock seconds of each setting.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from myodex_warp.envs.config import EnvCfg
+from myodex_warp.envs.myodex_env import NU, MyoDexEnv
+from myodex_warp.errors import MyoDexError
+from myodex_warp.files import atomic_write_text
+from myodex_warp.tasks import registry
+from myodex_warp.training.evaluate import load_policy, run_episodes
+from myodex_warp.training.runner import env_cfg_from_infos, load_checkpoint
+
+PARITY_FORMAT = "myodex-parity/1"
+SETTINGS = ("baseline", "candidate")
+METRICS = ("success", "error", "orientation")
+
+
+@dataclass
+class ParityArgs:
+  """Compare a checkpoint's stochastic policy under two `opt.ccd_iterations` settings, seed by seed."""
+
+  checkpoint: str
+  ccd_iterations: int
+  """The candidate's `opt.ccd_iterations`."""
+  baseline_ccd_iterations: int | None = None
+  """The baseline's `opt.ccd_iterations` (default: the model's own, 35)."""
+  tasks: tuple[str, ...] = ()
+  """Tasks or splits (default: the tasks the checkpoint was trained on)."""
+  episodes: int = 10
+  """Worlds per task; each runs one full episode per seed and setting."""
+  seeds: tuple[int, ...] = (0, 1, 2, 3)
+  """Seeds of the action sampling; at least 2, for the seed-to-seed noise."""
+  episode_length: int | None = None
+  """Control steps per episode (default: the checkpoint's environment's)."""
+  device: str = "cpu"
+  out: str | None = None
+  """JSON output (default: parity_ccd<ccd_iterations>.json beside the checkpoint)."""
+
+
+def check_args(args: ParityArgs) -> None:
+  """Raises MyoDexError for a setting, seed list or size that the check cannot run with."""
+  if args.ccd_iterations < 1:
+    raise MyoDexError(f"ccd_iterations is {args.ccd_iterations}; give at least 1 (the model's own is 35)")
+  if args.baseline_ccd_iterations is not None and args.baseline_ccd_iterations < 1:
+    raise MyoDexError(
+      f"baseline_ccd_iterations is {args.baseline_ccd_iterations}; give at least 1, or leave it unset for the model's own (35)"
+    )
+  if len(set(args.seeds)) != len(args.seeds):
+    raise MyoDexError(f"seeds {list(args.seeds)} repeat a seed; give distinct seeds, e.g. --seeds 0 1 2 3")
+  if len(args.seeds) < 2:
+    raise MyoDexError(f"seeds {list(args.seeds)} give no seed-to-seed noise; give at least 2 seeds, e.g. --seeds 0 1 2 3")
+  if args.episodes < 1:
+    raise MyoDexError(f"episodes is {args.episodes}; run at least 1 episode per task")
+  if args.episode_length is not None and args.episode_length < 1:
+    raise MyoDexError(f"episode_length is {args.episode_length}; give at least 1 control step, or leave it unset")
+
+
+def make_env(cfg: EnvCfg, ccd_iterations: int | None) -> MyoDexEnv:
+  """An environment of `cfg` with `opt.ccd_iterations` set, its first control step already taken.
+
+  The first step compiles MuJoCo Warp's kernels and captures the CUDA graph; taking it here keeps that one-off
+  cost out of the setting's wall-clock time.
+  """
+  env = MyoDexEnv(dataclasses.replace(cfg, physics=dataclasses.replace(cfg.physics, ccd_iterations=ccd_iterations)))
+  env.step(torch.zeros(env.num_envs, NU, device=env.device))
+  return env
+
+
+def task_rows(metrics: dict[str, dict[str, float]], names: tuple[str, ...]) -> dict[str, dict[str, float]]:
+  """The per-task success, error, orientation and episode count of one run, in task order."""
+  return {name: {**{key: metrics[name][key] for key in METRICS}, "episodes": int(metrics[name]["episodes"])} for name in names}
+
+
+def compare(baseline: list[float], candidate: list[float]) -> dict:
+  """Means over seeds of one metric under both settings, their difference and its standard error.
+
+  `baseline` and `candidate` hold one value per seed (K each); the standard error of the difference of the
+  means is sqrt(var_b / K + var_c / K) with the sample variances over seeds.
+  """
+  k = len(baseline)
+  diff = statistics.fmean(candidate) - statistics.fmean(baseline)
+  se = math.sqrt(statistics.variance(baseline) / k + statistics.variance(candidate) / k)
+  return {
+    "baseline": statistics.fmean(baseline),
+    "candidate": statistics.fmean(candidate),
+    "diff": diff,
+    "se": se,
+    "within_noise": abs(diff) <= 2.0 * se,
+  }
+
+
+def summarise(runs: dict[str, list[dict]], names: tuple[str, ...]) -> tuple[dict, dict]:
+  """Per metric the comparison of the task means; per task the comparison of success (see `compare`)."""
+  metrics = {key: compare(*([run["mean"][key] for run in runs[setting]] for setting in SETTINGS)) for key in METRICS}
+  success = {name: compare(*([run["tasks"][name]["success"] for run in runs[setting]] for setting in SETTINGS)) for name in names}
+  return metrics, success
+
+
+def parity(args: ParityArgs) -> dict:
+  """Runs every seed under both settings and returns the parity document (see the module docstring)."""
+  check_args(args)
+  checkpoint = Path(args.checkpoint)
+  data = load_checkpoint(checkpoint)
+  infos = data["infos"]
+  names = tuple(t.name for t in registry.resolve(tuple(args.tasks) or tuple(infos["tasks"])))
+  overrides = {"episode_length": args.episode_length} if args.episode_length is not None else {}
+  cfg = env_cfg_from_infos(infos, tasks=names, num_envs=len(names) * args.episodes, device=args.device, **overrides)
+  # The environment's observation-noise generator is not reseeded per run, so only a run without noise is
+  # fixed by its seed alone; no noise is also the default level of `myodex eval`.
+  cfg = dataclasses.replace(cfg, observations=dataclasses.replace(cfg.observations, noise_mm=0.0))
+  requested = {"baseline": args.baseline_ccd_iterations, "candidate": args.ccd_iterations}
+  # One environment per setting serves every seed: `run_episodes` resets every world.
+  envs = {setting: make_env(cfg, requested[setting]) for setting in SETTINGS}
+  actor = load_policy(data, envs["baseline"], str(checkpoint))
+  if actor.distribution is None:
+    raise MyoDexError(f"{checkpoint}: the actor has no action distribution to sample from; give a PPO checkpoint, not a student's")
+  runs: dict[str, list[dict]] = {setting: [] for setting in SETTINGS}
+  # The settings alternate seed by seed, so a drift in the machine's speed affects both alike.
+  for seed in args.seeds:
+    for setting in SETTINGS:
+      torch.manual_seed(seed)
+      start = time.perf_counter()
+      metrics = run_episodes(envs[setting], actor, stochastic=True)
+      seconds = time.perf_counter() - start
+      tasks = task_rows(metrics, names)
+      mean = {key: statistics.fmean(row[key] for row in tasks.values()) for key in METRICS}
+      runs[setting].append({"seed": seed, "seconds": seconds, "tasks": tasks, "mean": mean})
+  metrics, success = summarise(runs, names)
+  env = envs["baseline"]
+  model_ccd = int(env.model.opt.ccd_iterations)
+  return {
+    "format": PARITY_FORMAT,
+    "checkpoint": str(checkpoint),
+    "tasks": list(names),
+    "episodes": args.episodes,
+    "episode_length": env.cfg.episode_length,
+    "seeds": list(args.seeds),
+    "device": env.device,
+    "backend": env.backend,
+    "settings": {
+      setting: {
+        "ccd_iterations": requested[setting] if requested[setting] is not None else model_ccd,
+        "seconds": sum(run["seconds"] for run in runs[setting]),
+        "runs": runs[setting],
+      }
+      for setting in SETTINGS
+    },
+    "metrics": metrics,
+    "task_success": success,
+    "parity": all(metrics[key]["within_noise"] for key in METRICS),
+  }
+
+
+def print_table(doc: dict) -> None:
+  settings = doc["settings"]
+  print(
+    f"ccd_iterations {settings['baseline']['ccd_iterations']} (baseline) against {settings['candidate']['ccd_iterations']} "
+    f"(candidate): {len(doc['tasks'])} tasks x {doc['episodes']} episodes, seeds {','.join(map(str, doc['seeds']))}, {doc['backend']}"
+  )
+  print(f"{'metric':<12} {'baseline':>10} {'candidate':>10} {'diff':>10} {'se':>10}  within noise")
+  for key, row in doc["metrics"].items():
+    verdict = "yes" if row["within_noise"] else "NO"
+    print(f"{key:<12} {row['baseline']:>10.4f} {row['candidate']:>10.4f} {row['diff']:>+10.4f} {row['se']:>10.4f}  {verdict}")
+  print(f"{'seconds':<12} {settings['baseline']['seconds']:>10.2f} {settings['candidate']['seconds']:>10.2f}")
+  for name, row in doc["task_success"].items():
+    print(f"  success {name:<24} {row['baseline']:>8.3f} {row['candidate']:>8.3f} {row['diff']:>+8.3f} (se {row['se']:.3f})")
+  print(f"parity: {'yes' if doc['parity'] else 'NO'}")
+
+
+def main(args: ParityArgs) -> dict:
+  doc = parity(args)
+  out = Path(args.out) if args.out is not None else Path(args.checkpoint).parent / f"parity_ccd{args.ccd_iterations}.json"
+  out.parent.mkdir(parents=True, exist_ok=True)
+  atomic_write_text(out, json.dumps(doc, indent=2))
+  print_table(doc)
+  print(out)
+  return doc
