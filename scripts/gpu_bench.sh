@@ -1,11 +1,59 @@
 #!/usr/bin/env bash
-# Builds, checks and times the GPU pipeline in one go on a CUDA machine whose asset cache was copied to
-# .device-cache. Writes bench_gpu.json and a log under $1 (default: bench-out).
+# Checks and times the GPU pipeline on a CUDA machine whose asset cache was copied to .device-cache.
+#
+#   bash scripts/gpu_bench.sh OUT PHASE...
+#
+# Phases, run in the order given:
+#   check   the CUDA tests: no host synchronisation in a step; MuJoCo Warp on CUDA against MuJoCo C
+#   sweep   pretrain14 at 8192 worlds, env and raw physics, for each physics setting worth trying
+#   table   the performance table: 1024-16384 worlds, pretrain14 and airplane-fly1, training, rollout baseline
+#   train   the gpu preset on pretrain14 for TRAIN_SAMPLES samples (default 25.6 M) at TRAIN_ENVS worlds, then
+#           the physics parity check of the trained policy (baseline against --physics.ccd-iterations CCD)
+# Every JSON file and log lands in OUT/results (tarred to OUT/results.tgz after each phase, so a run cut short
+# still returns what it finished). The kernel cache is kept in .warp-cache, so later calls on the same machine
+# skip the compilation.
 set -uo pipefail
-out=${1:-bench-out}
-mkdir -p "$out"
-export MYODEX_WARP_CACHE=$PWD/.device-cache PYTHONUNBUFFERED=1
-nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv | tee "$out/gpu.txt"
-python -m myodex_warp info airplane-fly1 --json | tee "$out/info.json"
-python -m myodex_warp bench --device cuda --sizes 1024 4096 8192 16384 --steps 50 --warmup 3 \
-  --out "$out/bench_gpu.json" 2>&1 | grep -v "^Module" | tee "$out/bench.log"
+out=${1:?usage: gpu_bench.sh OUT PHASE...}
+shift
+res=$out/results
+mkdir -p "$res"
+export MYODEX_WARP_CACHE=$PWD/.device-cache PYTHONUNBUFFERED=1 WARP_CACHE_PATH=$PWD/.warp-cache
+CCD=${CCD:-16}
+B="python -m myodex_warp bench --device cuda"
+log() { echo "== $(date -u +%H:%M:%S) $*" | tee -a "$res/log.txt"; }
+pack() { tar czf "$out/results.tgz" -C "$res" .; }
+nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$res/gpu.txt"
+for phase in "$@"; do
+  log "phase $phase"
+  case $phase in
+    check)
+      python -m pytest -q -x -p no:cacheprovider tests/test_cuda.py "tests/test_mujoco_backend.py::test_backends_agree" -s \
+        2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
+    sweep)
+      for setting in "base:" "ccd$CCD:--ccd-iterations $CCD" "ccd8:--ccd-iterations 8"; do
+        name=${setting%%:*}
+        log "sweep $name"
+        $B --sizes 8192 --task-sets pretrain14 --steps 20 --repeats 2 --no-rollout-baseline ${setting#*:} \
+          --out "$res/sweep_$name.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt"
+      done ;;
+    table)
+      $B --sizes 1024 4096 8192 16384 --task-sets pretrain14 airplane-fly1 --steps 20 --train-iterations 2 \
+        ${TABLE_ARGS:-} --out "$res/table.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
+    train)
+      samples=${TRAIN_SAMPLES:-25600000}
+      python train/multitask.py --device cuda --preset gpu --env.num-envs "${TRAIN_ENVS:-16384}" \
+        --runner.max-samples "$samples" --runner.log-root "$res/runs" --runner.run-name prior ${TRAIN_ARGS:-} \
+        2>&1 | grep -v "^Module" | tail -n 40 | tee -a "$res/log.txt"
+      ckpt=$res/runs/prior/latest.pt
+      if [ -f "$ckpt" ]; then
+        python -m myodex_warp parity --checkpoint "$ckpt" --device cuda --ccd-iterations "$CCD" \
+          --out "$res/parity.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt"
+      fi
+      # Checkpoints stay behind: only the metrics and the resolved config travel back.
+      find "$res/runs" -name "*.pt" -delete 2>/dev/null ;;
+    *) log "unknown phase $phase; accepted: check sweep table train" ;;
+  esac
+  pack
+done
+log "done"
+pack

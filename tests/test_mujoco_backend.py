@@ -58,7 +58,8 @@ def test_make_physics_picks_the_backend(mixed):
 
 
 def test_mujoco_physics_is_plain_mujoco_stepping(mixed, tasks):
-  """Five control steps equal per-world `mj_step` on each world's single-object model to 1e-12."""
+  """Five control steps equal per-world `mj_step` on each world's single-object model and MjData, bit for bit,
+  although the backend steps every world on its thread's MjData of the mixed model."""
   physics = _mujoco_physics(mixed, tasks)
   models = [mixed.singles[o] for o in mixed.world_object]
   datas = [mujoco.MjData(m) for m in models]
@@ -77,11 +78,11 @@ def test_mujoco_physics_is_plain_mujoco_stepping(mixed, tasks):
       mujoco.mj_step(model, data, nstep=10)
   for w, (model, data) in enumerate(zip(models, datas)):
     for name in ("qpos", "qvel", "act", "actuator_force", "ten_length"):
-      np.testing.assert_allclose(getattr(physics, name)[w].numpy(), getattr(data, name), rtol=0, atol=1e-12, err_msg=name)
-    assert physics.time[w].item() == pytest.approx(data.time, abs=1e-12)
+      np.testing.assert_array_equal(getattr(physics, name)[w].numpy(), getattr(data, name), err_msg=name)
+    assert physics.time[w].item() == data.time
     final = _kinematics(model, data.qpos)
-    np.testing.assert_allclose(physics.xipos[w].numpy(), final.xipos, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(physics.ximat[w].numpy().reshape(-1, 9), final.ximat, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(physics.xipos[w].numpy(), final.xipos)
+    np.testing.assert_array_equal(physics.ximat[w].numpy().reshape(-1, 9), final.ximat)
   overflow = physics.overflow()
   assert not overflow.overflowed and not overflow.messages
   assert overflow.ncon_max > 0 and overflow.nefc_max > 0
@@ -122,8 +123,10 @@ def test_set_state_resets_only_the_given_worlds(mixed, tasks):
     physics.set_state(torch.tensor([1, 3]), qpos, qvel)
 
 
-def test_backends_agree(mixed, tasks):
-  """MuJoCo Warp (float32, Warp's CPU device) follows MuJoCo C through 20 control steps of seeded controls.
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU"))])
+def test_backends_agree(mixed, tasks, device):
+  """MuJoCo Warp (float32, on Warp's CPU device or CUDA) follows MuJoCo C through 20 control steps of seeded
+  controls.
 
   Before every control step Warp's state is set to the C state, so each comparison measures one control step:
   differences between float32 and float64 grow chaotically through the contacts otherwise. Measured worst
@@ -131,24 +134,24 @@ def test_backends_agree(mixed, tasks):
   form, and below 6e-4 elsewhere; object COM 1.1e-4; act 1.5e-7. The tolerances leave a margin of 2.5-9.
   """
   c_physics = _mujoco_physics(mixed, tasks)
-  warp = WarpPhysics(mixed, "cpu", PhysicsCfg(backend="warp"))
+  warp = WarpPhysics(mixed, device, PhysicsCfg(backend="warp"))
   body = mixed.object_body
   worlds = torch.ones(len(WORLD_TASK), dtype=torch.bool)
   rng = np.random.default_rng(4)
   worst = np.zeros((len(WORLD_TASK), 3))
   for _ in range(20):
     ctrl = torch.from_numpy(rng.uniform(0.0, 1.0, c_physics.ctrl.shape))
-    warp.set_state(worlds, c_physics.qpos, c_physics.qvel)
-    warp.act[:] = c_physics.act
-    warp.time[:] = c_physics.time
-    warp.ctrl[:] = ctrl
+    warp.set_state(worlds.to(device), c_physics.qpos.to(device), c_physics.qvel.to(device))
+    warp.act[:] = c_physics.act.to(device)
+    warp.time[:] = c_physics.time.to(device)
+    warp.ctrl[:] = ctrl.to(device)
     c_physics.ctrl[:] = ctrl
     warp.step()
     c_physics.step()
     errors = (
-      (warp.qpos.double() - c_physics.qpos).abs().amax(1),
-      (warp.act.double() - c_physics.act).abs().amax(1),
-      (warp.xipos[:, body].double() - c_physics.xipos[:, body]).abs().amax(1),
+      (warp.qpos.double().cpu() - c_physics.qpos).abs().amax(1),
+      (warp.act.double().cpu() - c_physics.act).abs().amax(1),
+      (warp.xipos[:, body].double().cpu() - c_physics.xipos[:, body]).abs().amax(1),
     )
     worst = np.maximum(worst, torch.stack(errors, 1).numpy())
   print("worst |warp - mujoco| (qpos, act, object COM) per world:", worst)

@@ -5,15 +5,21 @@ meaningful; absolute numbers name the device they ran on. For each batch size an
 
   env           MyoDexEnv.step control steps/s with random actions, on each requested physics backend
   raw           that backend's physics step alone (10 physics steps per control step; on CUDA the captured
-                graph of mujoco_warp.step) on the env's own model and states
+                graph of mujoco_warp.step) on the env's own model, over the same trajectory
+  terms         the env's own work per step (actions to controls, task terms, resets) with the physics
+                call left out, in ms: what separates env from raw
+  train         PPO training samples/s, collection and update (`--train-iterations`)
   rollout       MuJoCo C `mujoco.rollout` on all CPU cores, the same scenes and the same control rate
   memory        peak GPU memory per world (CUDA only)
 
-and prints a table and writes JSON. Physics steps/s are control steps/s times 10.
+and prints a table and writes JSON. Physics steps/s are control steps/s times 10. With `--repeats k` the env and
+raw timings alternate k times, the rollout is timed k times, and the medians are reported (every sample is in
+the JSON): on a small CPU machine single timings move by 10-15 % from run to run.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -55,9 +61,16 @@ class BenchArgs:
   graph-launched ones too); the table of kernels by GPU time is written beside `out`. 0 skips."""
   train_iterations: int = 0
   """PPO iterations to time per batch (gpu preset, 24 steps per world; the first is warm-up); 0 skips."""
+  repeats: int = 1
+  """Time env and raw physics this many times, alternating, and the rollout as often; report the medians."""
+  rollout_max_worlds: int = 2048
+  """Worlds of the rollout baseline at most: its throughput is flat beyond a few hundred worlds, and 16384
+  worlds on 16 cores would take half a minute per timing."""
   out: str = "bench.json"
   nconmax: int = 160
   njmax: int = 600
+  ccd_iterations: int | None = None
+  """Override of the models' `opt.ccd_iterations` (35) for env, raw, training and rollout alike."""
 
 
 def _timed(fn, steps: int, sync) -> float:
@@ -73,15 +86,19 @@ def _sync(device: str):
   return torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
 
 
-def bench_env(tasks: str, nworld: int, device: str, backend: str, args: BenchArgs) -> dict:
-  """Env control steps/s, and raw physics steps/s of the same backend and model on the env's own states.
+def _physics_cfg(backend: str, args: BenchArgs) -> PhysicsCfg:
+  return PhysicsCfg(backend=backend, nconmax=args.nconmax, njmax=args.njmax, ccd_iterations=args.ccd_iterations)
 
-  Without `episode_resets`, termination and time-out are switched off for the measurement, so every world runs
-  from its pre-grasp without a reset, as the rollout baseline does; with it, random-policy episodes end after a
-  dozen steps and restart from the contact-heavy pre-grasp, as in training.
+
+def bench_env(tasks: str, nworld: int, device: str, backend: str, args: BenchArgs) -> dict:
+  """Env control steps/s, raw physics steps/s of the same backend and model, and the env's own ms per step.
+
+  Env and raw physics run the same trajectory: from the pre-grasp, under the same controls. Without
+  `episode_resets`, termination and time-out are switched off for the measurement, so every world runs from its
+  pre-grasp without a reset, as the rollout baseline does; with it, random-policy episodes end after a dozen
+  steps and restart from the contact-heavy pre-grasp, as in training.
   """
-  physics = PhysicsCfg(backend=backend, nconmax=args.nconmax, njmax=args.njmax)
-  cfg = EnvCfg(tasks=(tasks,), num_envs=nworld, device=device, physics=physics)
+  cfg = EnvCfg(tasks=(tasks,), num_envs=nworld, device=device, physics=_physics_cfg(backend, args))
   if not args.episode_resets:
     cfg.episode_length = args.warmup + 2 * args.steps + args.profile_steps + 1
     cfg.terminations = TerminationCfg(object_fail=math.inf, hand_fail=math.inf)
@@ -91,29 +108,49 @@ def bench_env(tasks: str, nworld: int, device: str, backend: str, args: BenchArg
   sync = _sync(device)
   for k in range(args.warmup):
     env.step(actions[k])
-  # Env and raw physics are timed over the same trajectory: from the pre-grasp, under the same controls.
-  env.reset()
   timed = actions[args.warmup :]
-  it = iter(timed)
-  seconds = _timed(lambda: env.step(next(it)), args.steps, sync)
-  row = {"tasks": tasks, "nworld": nworld, "backend": backend, "episode_resets": args.episode_resets, "env_steps_per_s": nworld * args.steps / seconds}
-  if args.profile_steps > 0 and device.startswith("cuda"):
-    row["profile"] = _profile(env, actions[: args.profile_steps], Path(args.out).with_name(f"{Path(args.out).stem}_profile_{tasks}_{nworld}.txt"))
   p = env.physics
-  env.reset()
-  ctrls = iter([env.actions_to_ctrl(a).to(p.ctrl.device) for a in timed])
+  ctrls = [env.actions_to_ctrl(a).to(p.ctrl.device) for a in timed]
 
-  def raw_step():
-    p.ctrl.copy_(next(ctrls))
-    p.step()
+  def env_run() -> float:
+    env.reset()
+    it = iter(timed)
+    return _timed(lambda: env.step(next(it)), args.steps, sync)
 
-  seconds = _timed(raw_step, args.steps, sync)
-  row["raw_steps_per_s"] = nworld * args.steps / seconds
+  def raw_run() -> float:
+    env.reset()
+    it = iter(ctrls)
+
+    def raw_step():
+      p.ctrl.copy_(next(it))
+      p.step()
+
+    return _timed(raw_step, args.steps, sync)
+
+  env_s, raw_s = [], []
+  for _ in range(args.repeats):
+    env_s.append(env_run())
+    raw_s.append(raw_run())
+  row = {"tasks": tasks, "nworld": nworld, "backend": backend, "episode_resets": args.episode_resets}
+  row["env_steps_per_s"] = float(np.median([nworld * args.steps / t for t in env_s]))
+  row["raw_steps_per_s"] = float(np.median([nworld * args.steps / t for t in raw_s]))
   row["env_over_raw"] = row["env_steps_per_s"] / row["raw_steps_per_s"]
+  row["env_samples"] = [nworld * args.steps / t for t in env_s]
+  row["raw_samples"] = [nworld * args.steps / t for t in raw_s]
   overflow = p.overflow()
   row["overflow"] = overflow.messages
   row["ncon_max_total"] = overflow.ncon_max
   row["nefc_max"] = overflow.nefc_max
+  # The env's own work: the same steps with the physics call left out (the state then stays at the pre-grasp).
+  physics_step = p.step
+  p.step = lambda: None
+  try:
+    row["terms_ms_per_step"] = 1e3 * min(env_run() for _ in range(args.repeats)) / args.steps
+  finally:
+    p.step = physics_step
+  if args.profile_steps > 0 and device.startswith("cuda"):
+    env.reset()
+    row["profile"] = _profile(env, actions[: args.profile_steps], Path(args.out).with_name(f"{Path(args.out).stem}_profile_{tasks}_{nworld}.txt"))
   if device.startswith("cuda"):
     import warp as wp
 
@@ -137,19 +174,33 @@ def _profile(env: MyoDexEnv, actions: torch.Tensor, path: Path) -> str:
 
 
 def bench_rollout(tasks: str, nworld: int, args: BenchArgs) -> dict:
-  """MuJoCo C `mujoco.rollout` on all cores from the pre-grasp, under the env's timed controls (no resets)."""
+  """MuJoCo C `mujoco.rollout` on all cores from the pre-grasp, under the env's timed controls (no resets).
+
+  Each world steps its own object's model, as in the env. `mujoco.rollout` takes one MjData per thread for every
+  world, and it checks only the state sizes of the models: an MjData of one object's model is too small for an
+  object with more geoms. The threads' MjData are therefore made from the mixed model, whose arrays are at least
+  as large as any object's (the MuJoCo C backend does the same).
+  """
   import mujoco
   from mujoco import rollout
 
   from myodex_warp.envs.myodex_env import assign_worlds
+  from myodex_warp.sim import mixed as mixed_lib
   from myodex_warp.sim.scene import load_task
   from myodex_warp.tasks import registry
 
+  nworld = min(nworld, args.rollout_max_worlds)
   scenes = [load_task(t) for t in registry.resolve(tasks)]
   world_task = assign_worlds(len(scenes), nworld)
-  models = [scenes[t].model for t in world_task]
+  objects = registry.objects(s.task for s in scenes)
+  mixed = mixed_lib.build_mixed(objects, np.array([objects.index(scenes[t].task.object) for t in world_task]))
+  singles = [copy.copy(m) for m in mixed.singles]
+  if args.ccd_iterations is not None:
+    for m in singles:
+      m.opt.ccd_iterations = args.ccd_iterations
+  models = [singles[o] for o in mixed.world_object]
   nthread = os.cpu_count() or 1
-  data = [mujoco.MjData(models[0]) for _ in range(nthread)]
+  data = [mujoco.MjData(mixed.model) for _ in range(nthread)]
   spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
   state = np.zeros((nworld, mujoco.mj_stateSize(models[0], spec)))
   for w, t in enumerate(world_task):
@@ -163,12 +214,14 @@ def bench_rollout(tasks: str, nworld: int, args: BenchArgs) -> dict:
   ctrl = actions_to_ctrl(actions, muscle).permute(1, 0, 2).double().numpy()
   nstep = 10 * args.steps
   control = np.repeat(ctrl, 10, axis=1)
+  samples = []
   with rollout.Rollout(nthread=nthread) as r:
     r.rollout(models, data, state, control[:, :10], nstep=10)
-    start = time.perf_counter()
-    r.rollout(models, data, state, control, nstep=nstep)
-    seconds = time.perf_counter() - start
-  return {"tasks": tasks, "nworld": nworld, "backend": "rollout", "nthread": nthread, "env_steps_per_s": nworld * args.steps / seconds}
+    for _ in range(args.repeats):
+      start = time.perf_counter()
+      r.rollout(models, data, state, control, nstep=nstep)
+      samples.append(nworld * args.steps / (time.perf_counter() - start))
+  return {"tasks": tasks, "nworld": nworld, "backend": "rollout", "nthread": nthread, "env_steps_per_s": float(np.median(samples)), "env_samples": samples}
 
 
 def bench_train(tasks: str, nworld: int, device: str, args: BenchArgs) -> dict:
@@ -181,7 +234,7 @@ def bench_train(tasks: str, nworld: int, device: str, args: BenchArgs) -> dict:
   cfg = gpu_preset((tasks,))
   cfg.device = device
   cfg.env.num_envs = nworld
-  cfg.env.physics = PhysicsCfg(nconmax=args.nconmax, njmax=args.njmax)
+  cfg.env.physics = _physics_cfg("auto", args)
   cfg.runner.max_samples = 0
   cfg.runner.max_iterations = args.train_iterations + 1
   cfg.runner.save_interval = cfg.runner.max_iterations
@@ -202,8 +255,20 @@ def machine_info(device: str) -> dict:
   info = {"python": platform.python_version(), "torch": torch.__version__, "mujoco": mujoco.__version__, "warp": wp.__version__, "cpu": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(), "date": time.strftime("%Y-%m-%d")}
   if device.startswith("cuda"):
     info["gpu"] = torch.cuda.get_device_name(device)
-    info["driver"] = torch.version.cuda
+    info["cuda"] = torch.version.cuda
+    info["driver"] = _nvidia_driver()
   return info
+
+
+def _nvidia_driver() -> str:
+  """The NVIDIA driver version as nvidia-smi reports it, or "unknown"."""
+  import subprocess
+
+  try:
+    run = subprocess.run(["nvidia-smi", "--query-gpu=driver_version", "--format=csv,noheader"], capture_output=True, text=True, timeout=30)
+  except (OSError, subprocess.TimeoutExpired):
+    return "unknown"
+  return run.stdout.strip().splitlines()[0] if run.returncode == 0 and run.stdout.strip() else "unknown"
 
 
 def main(args: BenchArgs) -> dict:
@@ -213,6 +278,8 @@ def main(args: BenchArgs) -> dict:
   backends = args.backends or (("warp",) if on_cuda else ("mujoco", "warp"))
   if args.steps < 1:
     raise MyoDexError(f"--steps must be at least 1, got {args.steps}")
+  if args.repeats < 1:
+    raise MyoDexError(f"--repeats must be at least 1, got {args.repeats}")
   rows = []
   for tasks in args.task_sets:
     for n in sizes:
@@ -235,4 +302,5 @@ def main(args: BenchArgs) -> dict:
 def _print_row(row: dict) -> None:
   raw = f"{row['raw_steps_per_s']:>12,.0f}" if "raw_steps_per_s" in row else f"{'':>12}"
   ratio = f"{row['env_over_raw']:>6.2f}" if "env_over_raw" in row else f"{'':>6}"
-  print(f"{row['tasks'][:24]:<24} {row['nworld']:>6} {row['backend']:<8} env {row['env_steps_per_s']:>12,.0f} ctrl/s  raw {raw}  env/raw {ratio}")
+  terms = f"  terms {row['terms_ms_per_step']:.2f} ms" if "terms_ms_per_step" in row else ""
+  print(f"{row['tasks'][:24]:<24} {row['nworld']:>6} {row['backend']:<8} env {row['env_steps_per_s']:>12,.0f} ctrl/s  raw {raw}  env/raw {ratio}{terms}")

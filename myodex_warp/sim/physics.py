@@ -30,7 +30,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import os
-import threading
+import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -222,13 +222,18 @@ class MujocoPhysics:
 
   World w steps `mixed.singles[mixed.world_object[w]]`, the exact model of its task, whose body ids are those
   of the mixed model. Each world's state (qpos, qvel, act, ctrl, the solver warmstart, time) lives in numpy
-  mirrors; a thread pool steps chunks of worlds, loading each world into its thread's MjData for that object,
-  calling `mj_step(m, d, nstep)` (the bindings release the GIL) and writing the state back. This is
-  `mj_step` on a persistent MjData, to the last bit, with a working set of one MjData per thread and object
-  instead of one per world: each MjData of this scene reserves a 57 MB arena, and on 2 cores at 64 pretrain14
-  worlds the shared MjData ran 899 against 783 control steps/s on one thread (`mujoco.rollout` works the same
-  way). A few chunks per thread balance the load: worlds of different objects cost up to 2x each other (a
-  wineglass has 34 convex pieces, an airplane 8); four chunks a thread ran 1,575 against 1,330 ctrl/s.
+  mirrors. A step loads a world into its thread's MjData, calls `mj_step(m, d, nstep)` (the bindings release
+  the GIL) and writes the state back: `mj_step` on a persistent MjData, to the last bit, with one MjData per
+  thread instead of one per world (each reserves a 57 MB arena), as `mujoco.rollout` works.
+
+  The threads' MjData are made from the mixed model, which holds every object's geoms: each of its arrays is
+  at least as large as the same array of any object's own model, so one MjData serves worlds of every object,
+  and stepping an object's model on it is bit-identical to stepping it on an MjData of its own
+  (tests/test_mujoco_backend.py).
+
+  Worlds of different objects cost up to twice each other (a wineglass has 34 convex pieces, an airplane 8),
+  so the threads, the caller's among them, take worlds one at a time from a shared queue ordered by the cost of
+  each world's previous step, the dearest first; no thread idles while another still has several worlds left.
   """
 
   def __init__(self, mixed: MixedModel, device: str, cfg: PhysicsCfg):
@@ -246,10 +251,16 @@ class MujocoPhysics:
     # the blow-up from the env's non-finite check; MuJoCo Warp has no auto-reset, so both backends now keep NaN.
     for model in models:
       model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
-    self._object_of_world = np.asarray(mixed.world_object)
-    self._models = [models[o] for o in self._object_of_world]
-    probe = mujoco.MjData(models[0])
-    self._arrays = {name: np.zeros((self.nworld, *getattr(probe, name).shape)) for name in _STATE_FIELDS + _RESULT_FIELDS}
+    self._models = [models[o] for o in np.asarray(mixed.world_object)]
+    if cfg.nthread is not None and cfg.nthread < 1:
+      raise MyoDexError(f"--physics.nthread must be at least 1 or unset (every CPU core), got {cfg.nthread}")
+    nthread = min(cfg.nthread or os.cpu_count() or 1, self.nworld)
+    self._datas = [mujoco.MjData(mixed.model) for _ in range(nthread)]
+    # The caller's thread is one of the nthread: it works instead of waiting for the pool.
+    self._pool = ThreadPoolExecutor(nthread - 1, thread_name_prefix="mujoco-physics") if nthread > 1 else None
+    self._cost = np.zeros(self.nworld)
+    # The mixed model has the objects' bodies, joints, actuators and tendons, so these shapes are every world's.
+    self._arrays = {name: np.zeros((self.nworld, *getattr(self._datas[0], name).shape)) for name in _STATE_FIELDS + _RESULT_FIELDS}
     self._arrays["ximat"] = self._arrays["ximat"].reshape(self.nworld, -1, 3, 3)
     self._time = np.zeros(self.nworld)
     self._ncon = np.zeros(self.nworld, dtype=np.int64)
@@ -265,29 +276,9 @@ class MujocoPhysics:
     self.ten_length = view(self._arrays["ten_length"])
     self.time = view(self._time)
     self._warmstart = self._arrays["qacc_warmstart"]
-    if cfg.nthread is not None and cfg.nthread < 1:
-      raise MyoDexError(f"--physics.nthread must be at least 1 or unset (every CPU core), got {cfg.nthread}")
-    nthread = min(cfg.nthread or os.cpu_count() or 1, self.nworld)
-    self._chunks = np.array_split(np.arange(self.nworld), min(self.nworld, 4 * nthread))
-    self._pool = ThreadPoolExecutor(nthread, thread_name_prefix="mujoco-physics")
-    self._local = threading.local()
-    self._all_datas: list[mujoco.MjData] = []
-    self._lock = threading.Lock()
     # Every world starts at its model's qpos0 with zero velocity, as MuJoCo Warp's make_data does.
     self.qpos.copy_(torch.from_numpy(np.stack([m.qpos0 for m in self._models])))
     self.forward()
-
-  def _data(self, w: int) -> mujoco.MjData:
-    """This thread's MjData for world w's object, made on first use."""
-    datas = getattr(self._local, "datas", None)
-    if datas is None:
-      datas = self._local.datas = {}
-    obj = int(self._object_of_world[w])
-    if obj not in datas:
-      datas[obj] = mujoco.MjData(self._models[w])
-      with self._lock:
-        self._all_datas.append(datas[obj])
-    return datas[obj]
 
   def _load(self, w: int, d: mujoco.MjData) -> None:
     for name in _STATE_FIELDS:
@@ -301,8 +292,9 @@ class MujocoPhysics:
     self._ncon[w] = d.ncon
     self._nefc[w] = d.nefc
 
-  def _step_world(self, w: int) -> None:
-    m, d = self._models[w], self._data(w)
+  def _step_world(self, w: int, d: mujoco.MjData) -> None:
+    m = self._models[w]
+    start = time.perf_counter()
     self._load(w, d)
     try:
       mujoco.mj_step(m, d, nstep=self.cfg.nsubstep)
@@ -317,20 +309,34 @@ class MujocoPhysics:
     # task terms read the pose of the new qpos, as MyoSuite does after its mj_forward.
     mujoco.mj_kinematics(m, d)
     self._store(w, d)
+    self._cost[w] = time.perf_counter() - start
 
-  def _kinematics_world(self, w: int) -> None:
-    m, d = self._models[w], self._data(w)
+  def _kinematics_world(self, w: int, d: mujoco.MjData) -> None:
+    m = self._models[w]
     self._load(w, d)
     mujoco.mj_kinematics(m, d)
     self._store(w, d)
 
-  def _run(self, work, chunks) -> None:
-    """Runs `work(w)` for every world of `chunks`, a chunk at a time per thread, and re-raises the first error."""
-    for _ in self._pool.map(lambda chunk: [work(int(w)) for w in chunk], chunks):
-      pass
+  def _run(self, work, worlds: np.ndarray) -> None:
+    """Runs `work(w, d)` for every world of `worlds` on all threads, and re-raises the first error.
+
+    Each thread takes the next world from one shared iterator (its `next` is atomic under the GIL).
+    """
+    queue = iter(worlds.tolist())
+
+    def drain(d: mujoco.MjData) -> None:
+      for w in queue:
+        work(w, d)
+
+    futures = [self._pool.submit(drain, d) for d in self._datas[1:]] if self._pool is not None else []
+    try:
+      drain(self._datas[0])
+    finally:
+      for future in futures:
+        future.result()
 
   def step(self) -> None:
-    self._run(self._step_world, self._chunks)
+    self._run(self._step_world, np.argsort(-self._cost, kind="stable"))
 
   def set_state(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
     """Resets the worlds of `mask` (nworld,) to rows of qpos (nworld, nq) and qvel (nworld, nv).
@@ -352,11 +358,11 @@ class MujocoPhysics:
     self._warmstart[selected] = 0.0
     # The kinematics of a few worlds cost less than handing them to the thread pool.
     for w in selected:
-      self._kinematics_world(int(w))
+      self._kinematics_world(int(w), self._datas[0])
 
   def forward(self) -> None:
     """Recomputes the kinematics of the current qpos of every world."""
-    self._run(self._kinematics_world, self._chunks)
+    self._run(self._kinematics_world, np.arange(self.nworld))
 
   def overflow(self) -> Overflow:
     """The largest contact and constraint counts of the worlds' last step, and MuJoCo's arena warnings.
@@ -366,8 +372,8 @@ class MujocoPhysics:
     """
     out = Overflow(ncon_max=int(self._ncon.max()), nefc_max=int(self._nefc.max()))
     for warning, what in _ARENA_WARNINGS.items():
-      count = sum(d.warning[warning].number for d in self._all_datas)
-      for d in self._all_datas:
+      count = sum(d.warning[warning].number for d in self._datas)
+      for d in self._datas:
         d.warning[warning].number = 0
       if count:
         out.messages.append(
