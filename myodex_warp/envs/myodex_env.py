@@ -8,7 +8,9 @@ One `step(actions)`:
 3. computes the step context, termination, time-out, reward terms and metrics of the new state; worlds whose
    state became non-finite terminate, are counted, and get zero for every reward term but the termination;
 4. resets the finished worlds to their own task's pre-grasp with their reference clock at zero;
-5. returns the observations of the new (or reset) states.
+5. returns the observations of the new (or reset) states. A reset world's state is its task's pre-grasp
+   with zero velocity and activation at step 0, the same at every reset, so its context rows are those of
+   the context taken at the last `reset()`, not recomputed from the physics state.
 
 All of it is batched torch on zero-copy views of the physics state: no per-world Python and no host
 synchronisation inside a step.
@@ -16,6 +18,7 @@ synchronisation inside a step.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,7 +27,7 @@ import torch
 from myodex_warp.envs.config import EnvCfg
 from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp import observations as obs_lib
-from myodex_warp.mdp.context import StepContext, TaskTable, step_context
+from myodex_warp.mdp.context import StepContext, TaskTable, step_context, where_context
 from myodex_warp.mdp.metrics import EpisodeMetrics
 from myodex_warp.mdp.rewards import compute_rewards
 from myodex_warp.mdp.terminations import object_lost
@@ -143,9 +146,10 @@ class MyoDexEnv:
       noise = torch.randn(obj_pos.shape, generator=self._generator, device=self.device)
       obj_pos = obj_pos + noise * (cfg.noise_mm / 1000.0)
     o = obs_lib.ObsInput(ctx=ctx, obj_pos=obj_pos, cfg=cfg, vocab_size=self.vocab_size)
-    policy = obs_lib.compute(cfg.policy, o)
-    critic = torch.cat((policy, obs_lib.compute(cfg.critic_extra, o)), -1) if cfg.critic_extra else policy
-    return {"policy": torch.nan_to_num(policy), "critic": torch.nan_to_num(critic)}
+    policy = torch.nan_to_num(obs_lib.compute(cfg.policy, o))
+    if not cfg.critic_extra:
+      return {"policy": policy, "critic": policy}
+    return {"policy": policy, "critic": torch.cat((policy, torch.nan_to_num(obs_lib.compute(cfg.critic_extra, o))), -1)}
 
   # Stepping -------------------------------------------------------------------------------------------------
 
@@ -158,12 +162,14 @@ class MyoDexEnv:
     # Otherwise the steps of the cut-short episodes would count towards the first episode after the reset
     # (an evaluation at a second noise level would differ from the same evaluation run alone).
     self.metrics.discard()
-    self.obs = self._observe(self._context())
+    # The reset context keeps a clock of its own: `step_count` is incremented in place.
+    self._reset_ctx = dataclasses.replace(self._context(), step=torch.zeros_like(self.step_count))
+    self.obs = self._observe(self._reset_ctx)
     return self.obs
 
   def _reset_worlds(self, mask: torch.Tensor) -> None:
     self.physics.set_state(mask.to(self._qpos_init.device), self._qpos_init, self._qvel_init)
-    self.step_count = torch.where(mask, torch.zeros_like(self.step_count), self.step_count)
+    self.step_count = torch.where(mask, 0, self.step_count)
 
   def step(self, actions: torch.Tensor) -> StepResult:
     if actions.shape != (self.num_envs, NU):
@@ -172,19 +178,20 @@ class MyoDexEnv:
     self.physics.step()
     self.step_count += 1
     ctx = self._context()
-    finite = torch.isfinite(ctx.qpos).all(-1) & torch.isfinite(ctx.qvel).all(-1) & torch.isfinite(ctx.act).all(-1)
-    terminated = object_lost(self.cfg.terminations, ctx) | ~finite
+    finite = ctx.finite
+    nonfinite = ~finite
+    terminated = object_lost(self.cfg.terminations, ctx) | nonfinite
     time_out = (self.step_count >= self.cfg.episode_length) & ~terminated
     reward, terms = compute_rewards(self.cfg.rewards, ctx, terminated)
     # A world whose physics blew up has NaN in every term; it keeps only its termination penalty.
-    terms = {k: torch.where(finite, v, torch.zeros_like(v)) if k != "termination" else v for k, v in terms.items()}
-    reward = torch.where(finite, reward, terms.get("termination", torch.zeros_like(reward)))
+    terms = {k: torch.where(finite, v, 0.0) if k != "termination" else v for k, v in terms.items()}
+    reward = torch.where(finite, reward, terms["termination"] if "termination" in terms else 0.0)
     self.metrics.accumulate(ctx, finite)
     done = terminated | time_out
-    self.metrics.finish(done, self.world_task, ~finite)
-    self.nonfinite_total += (~finite).sum()
+    self.metrics.finish(done, self.world_task, nonfinite)
+    self.nonfinite_total += nonfinite.sum()
     self._reset_worlds(done)
-    self.obs = self._observe(self._context())
+    self.obs = self._observe(where_context(done, self._reset_ctx, ctx))
     return StepResult(obs=self.obs, reward=reward, terms=terms, terminated=terminated, time_out=time_out, ctx=ctx)
 
   def pop_metrics(self) -> dict[str, dict[str, float]]:

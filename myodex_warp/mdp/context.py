@@ -8,6 +8,7 @@ termination and metric terms are pure functions of it.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,9 +79,11 @@ class StepContext:
     wrist_pos: (nworld, 3) COM of the lunate, MyoSuite's wrist.
     target_pos, target_quat: (nworld, 3), (nworld, 4) the reference object pose at this step.
     target_robot: (nworld, 29) the reference qpos[:29] at this step.
+    rot_diff: (nworld, 4) obj_quat ⊗ conj(target_quat), the rotation from target to object.
     pos_err: (nworld,) ‖obj_pos − target_pos‖; rot_err: (nworld,) MyoSuite's rotation distance (rad).
     hand_obj_dist: (nworld,) ‖obj_pos − wrist_pos‖.
     lift_z: (nworld,) the world's lift-bonus height.
+    finite: (nworld,) bool, whether qpos, qvel and act are all finite.
   """
 
   qpos: torch.Tensor
@@ -94,10 +97,12 @@ class StepContext:
   target_pos: torch.Tensor
   target_quat: torch.Tensor
   target_robot: torch.Tensor
+  rot_diff: torch.Tensor
   pos_err: torch.Tensor
   rot_err: torch.Tensor
   hand_obj_dist: torch.Tensor
   lift_z: torch.Tensor
+  finite: torch.Tensor
   table: TaskTable
 
 
@@ -120,14 +125,18 @@ def step_context(
   """
   frame = table.frame(task, step)
   target = table.object[task, frame]
-  obj_pos = xipos[:, object_body].float()
-  obj_quat = mdp_math.mat_to_quat(ximat[:, object_body].float().reshape(-1, 3, 3))
-  wrist_pos = xipos[:, wrist_body].float()
-  # Copies, not views: the physics state is overwritten when finished worlds reset.
+  # Copies, not views (a concatenation is always a copy): the physics state is overwritten by the next step
+  # and when finished worlds reset.
+  state = torch.cat((qpos, qvel, act), -1).float()
+  nq, nv = qpos.shape[-1], qvel.shape[-1]
+  obj_pos = xipos[:, object_body].to(torch.float32, copy=True)
+  wrist_pos = xipos[:, wrist_body].to(torch.float32, copy=True)
+  obj_quat = mdp_math.mat_to_quat(ximat[:, object_body].float())
+  rot_diff = mdp_math.quat_mul_conj(obj_quat, target[:, 3:])
   return StepContext(
-    qpos=qpos.to(torch.float32, copy=True),
-    qvel=qvel.to(torch.float32, copy=True),
-    act=act.to(torch.float32, copy=True),
+    qpos=state[:, :nq],
+    qvel=state[:, nq : nq + nv],
+    act=state[:, nq + nv :],
     step=step,
     task=task,
     obj_pos=obj_pos,
@@ -136,12 +145,24 @@ def step_context(
     target_pos=target[:, :3],
     target_quat=target[:, 3:],
     target_robot=table.robot[task, frame],
+    rot_diff=rot_diff,
     pos_err=torch.linalg.vector_norm(obj_pos - target[:, :3], dim=-1),
-    rot_err=mdp_math.rotation_angle(obj_quat, target[:, 3:]),
+    rot_err=mdp_math.diff_angle(rot_diff),
     hand_obj_dist=torch.linalg.vector_norm(obj_pos - wrist_pos, dim=-1),
     lift_z=table.lift_z[task],
+    finite=torch.isfinite(state).all(-1),
     table=table,
   )
+
+
+def where_context(mask: torch.Tensor, a: StepContext, b: StepContext) -> StepContext:
+  """Rows of `a` where `mask` (nworld,) is set, of `b` elsewhere; for contexts of the same worlds and table."""
+  fields = {}
+  for f in dataclasses.fields(StepContext):
+    x, y = getattr(a, f.name), getattr(b, f.name)
+    # Fields that are one object in both (the task indices, the table) need no selection.
+    fields[f.name] = x if x is y else torch.where(mask.view(-1, *(1,) * (x.dim() - 1)), x, y)
+  return StepContext(**fields)
 
 
 ARM = slice(0, NARM)

@@ -29,11 +29,11 @@ class EpisodeMetrics:
 
   def __init__(self, nworld: int, ntask: int, episode_length: int, device: str):
     self.episode_length = episode_length
-    self._hits = torch.zeros(nworld, device=device)
-    self._err = torch.zeros(nworld, device=device)
-    self._rot = torch.zeros(nworld, device=device)
-    self._len = torch.zeros(nworld, device=device)
-    self._totals = {f: torch.zeros(ntask, device=device) for f in self._FIELDS}
+    # The running sums are rows of one tensor and the totals one tensor so that a step clears and closes
+    # them in one operation each.
+    self._sums = torch.zeros(4, nworld, device=device)
+    self._hits, self._err, self._rot, self._len = self._sums
+    self._totals = torch.zeros(len(self._FIELDS), ntask, device=device)
 
   def accumulate(self, ctx: StepContext, valid: torch.Tensor) -> None:
     """Adds this step's errors of the worlds whose state is finite (`valid`, (nworld,) bool)."""
@@ -48,31 +48,28 @@ class EpisodeMetrics:
     d = done.float()
     length = self._len.clamp(min=1.0)
     success = self._hits / self.episode_length
-    per_world = {
-      "episodes": d,
-      "success": d * success,
-      "error": d * self._err / length,
-      "orientation": d * self._rot / length,
-      "solved": d * (success >= SOLVED_SUCCESS).float(),
-      "length": d * self._len,
-      "nonfinite": nonfinite.float(),
-    }
-    for name, value in per_world.items():
-      self._totals[name].index_add_(0, task, value)
-    keep = 1.0 - d
-    for buf in (self._hits, self._err, self._rot, self._len):
-      buf.mul_(keep)
+    per_world = torch.stack(
+      (
+        d,
+        d * success,
+        d * self._err / length,
+        d * self._rot / length,
+        d * (success >= SOLVED_SUCCESS).float(),
+        d * self._len,
+        nonfinite.float(),
+      )
+    )
+    self._totals.index_add_(1, task, per_world)
+    self._sums.mul_(1.0 - d)
 
   def discard(self) -> None:
     """Drops the sums of the episodes in progress, which a reset of every world cuts short."""
-    for buf in (self._hits, self._err, self._rot, self._len):
-      buf.zero_()
+    self._sums.zero_()
 
   def pop(self, names: tuple[str, ...]) -> dict[str, dict[str, float]]:
     """Per-task means of the episodes finished since the last pop (tasks without one are left out)."""
-    totals = {k: v.to("cpu", copy=True) for k, v in self._totals.items()}
-    for v in self._totals.values():
-      v.zero_()
+    totals = dict(zip(self._FIELDS, self._totals.to("cpu", copy=True)))
+    self._totals.zero_()
     out = {}
     for i, name in enumerate(names):
       n = float(totals["episodes"][i])

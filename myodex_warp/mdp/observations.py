@@ -63,6 +63,9 @@ class ObsInput:
 
 def qpos(o: ObsInput) -> torch.Tensor:
   """(nworld, nq) joint positions, the object slides shifted by the observation noise."""
+  # Without noise the shift is zero; the concatenation of the terms copies the context's qpos anyway.
+  if o.obj_pos is o.ctx.obj_pos:
+    return o.ctx.qpos
   q = o.ctx.qpos.clone()
   q[:, OBJECT_SLIDES] += o.obj_pos - o.ctx.obj_pos
   return q
@@ -93,7 +96,7 @@ def act(o: ObsInput) -> torch.Tensor:
 
 def obj_rot_err(o: ObsInput) -> torch.Tensor:
   """(nworld, 4) the rotation from target to object, q_obj ⊗ conj(q_target), sign-fixed to w >= 0."""
-  diff = mdp_math.quat_mul(o.ctx.obj_quat, mdp_math.quat_conj(o.ctx.target_quat))
+  diff = o.ctx.rot_diff
   return torch.where(diff[:, :1] < 0, -diff, diff)
 
 
@@ -105,24 +108,26 @@ def obj_velocity(o: ObsInput) -> torch.Tensor:
 
 def target_lookahead(o: ObsInput) -> torch.Tensor:
   """(nworld, 7 k) target object pose k frames ahead: position relative to the object, then quaternion."""
-  table, parts = o.ctx.table, []
-  for ahead in o.cfg.lookahead:
-    target = table.object[o.ctx.task, table.frame(o.ctx.task, o.ctx.step + ahead)]
-    parts += [target[:, :3] - o.obj_pos, target[:, 3:]]
-  return torch.cat(parts, -1)
+  table, task = o.ctx.table, o.ctx.task
+  ahead = mdp_math.constant(o.cfg.lookahead, task.device, torch.long)
+  frames = table.frame(task[:, None], o.ctx.step[:, None] + ahead)
+  target = table.object[task[:, None], frames]
+  return torch.cat((target[..., :3] - o.obj_pos[:, None], target[..., 3:]), -1).flatten(1)
 
 
 def time_encoding(o: ObsInput) -> torch.Tensor:
   """(nworld, 2 p) sin and cos of 2π t / period for each period: where the motion is in its cycle."""
   t = (o.ctx.step.float() * 0.02)[:, None]
-  phase = 2.0 * math.pi * t / torch.tensor(o.cfg.time_periods, device=t.device)
+  phase = 2.0 * math.pi * t / mdp_math.constant(o.cfg.time_periods, t.device)
   return torch.cat((torch.sin(phase), torch.cos(phase)), -1)
 
 
 def task_onehot(o: ObsInput) -> torch.Tensor:
   """(nworld, vocabulary size) one-hot code of the world's task."""
   index = o.ctx.table.vocab_index[o.ctx.task]
-  return torch.nn.functional.one_hot(index, o.vocab_size).float()
+  # A scatter rather than `one_hot`, which on the CPU checks the range of the indices with two reductions read
+  # back to Python.
+  return torch.zeros((len(index), o.vocab_size), device=index.device).scatter_(1, index[:, None], 1.0)
 
 
 def hand_obj_offset(o: ObsInput) -> torch.Tensor:
