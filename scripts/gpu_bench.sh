@@ -5,7 +5,7 @@
 #
 # Phases, run in the order given:
 #   check   the CUDA tests: no host synchronisation in a step; MuJoCo Warp on CUDA against MuJoCo C
-#   sweep   pretrain14 at 8192 worlds, env and raw physics, for each physics setting worth trying
+#   sweep   pretrain14 at 8192 worlds, env and raw physics: interleaved or grouped worlds, ccd_iterations 35 or CCD
 #   table   the performance table: 1024-16384 worlds, pretrain14 and airplane-fly1, training, rollout baseline
 #   train   the gpu preset on pretrain14 for TRAIN_SAMPLES samples (default 25.6 M) at TRAIN_ENVS worlds, then
 #           the physics parity check of the trained policy (baseline against --physics.ccd-iterations CCD)
@@ -30,7 +30,8 @@ for phase in "$@"; do
       python -m pytest -q -x -p no:cacheprovider tests/test_cuda.py "tests/test_mujoco_backend.py::test_backends_agree" -s \
         2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
     sweep)
-      for setting in "base:" "ccd$CCD:--ccd-iterations $CCD" "ccd8:--ccd-iterations 8"; do
+      for setting in "base:" "grouped:--world-order grouped" "ccd$CCD:--ccd-iterations $CCD" \
+        "grouped_ccd$CCD:--world-order grouped --ccd-iterations $CCD"; do
         name=${setting%%:*}
         log "sweep $name"
         $B --sizes 8192 --task-sets pretrain14 --steps 20 --repeats 2 --no-rollout-baseline ${setting#*:} \

@@ -256,6 +256,8 @@ def test_rsl_rl_trains_two_iterations(mixed_env, tmp_path):
 )
 def test_assign_worlds_shares(ntask, num_envs, weights, expected):
   np.testing.assert_array_equal(assign_worlds(ntask, num_envs, weights), expected)
+  # Grouped: the same shares, each task's worlds in one run.
+  np.testing.assert_array_equal(assign_worlds(ntask, num_envs, weights, "grouped"), np.sort(expected))
 
 
 @pytest.mark.parametrize(
@@ -272,6 +274,8 @@ def test_assign_worlds_shares(ntask, num_envs, weights, expected):
 def test_assign_worlds_errors(ntask, num_envs, weights, match):
   with pytest.raises(MyoDexError, match=match):
     assign_worlds(ntask, num_envs, weights)
+  with pytest.raises(MyoDexError, match="unknown world_order 'sorted'; accepted: interleaved, grouped"):
+    assign_worlds(2, 4, (), "sorted")
 
 
 def test_observation_dims():

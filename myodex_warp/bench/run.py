@@ -71,6 +71,8 @@ class BenchArgs:
   njmax: int = 600
   ccd_iterations: int | None = None
   """Override of the models' `opt.ccd_iterations` (35) for env, raw, training and rollout alike."""
+  world_order: str = "interleaved"
+  """The env's `world_order` (interleaved or grouped), for env, raw and training."""
 
 
 def _timed(fn, steps: int, sync) -> float:
@@ -98,7 +100,7 @@ def bench_env(tasks: str, nworld: int, device: str, backend: str, args: BenchArg
   pre-grasp without a reset, as the rollout baseline does; with it, random-policy episodes end after a dozen
   steps and restart from the contact-heavy pre-grasp, as in training.
   """
-  cfg = EnvCfg(tasks=(tasks,), num_envs=nworld, device=device, physics=_physics_cfg(backend, args))
+  cfg = EnvCfg(tasks=(tasks,), num_envs=nworld, device=device, physics=_physics_cfg(backend, args), world_order=args.world_order)
   if not args.episode_resets:
     cfg.episode_length = args.warmup + 2 * args.steps + args.profile_steps + 1
     cfg.terminations = TerminationCfg(object_fail=math.inf, hand_fail=math.inf)
@@ -234,6 +236,7 @@ def bench_train(tasks: str, nworld: int, device: str, args: BenchArgs) -> dict:
   cfg = gpu_preset((tasks,))
   cfg.device = device
   cfg.env.num_envs = nworld
+  cfg.env.world_order = args.world_order
   cfg.env.physics = _physics_cfg("auto", args)
   cfg.runner.max_samples = 0
   cfg.runner.max_iterations = args.train_iterations + 1

@@ -20,6 +20,9 @@ class EnvCfg:
   """Relative share of worlds per task (empty: equal shares)."""
   num_envs: int = 64
   """Number of worlds."""
+  world_order: str = "interleaved"
+  """`interleaved` (tasks alternate along the worlds) or `grouped` (each task's worlds contiguous). Results do
+  not depend on it; on the GPU, neighbouring threads of the collision kernels then work on the same object."""
   episode_length: int = 75
   """Control steps per episode (1.5 s at 0.02 s)."""
   device: str = "cpu"

@@ -39,14 +39,19 @@ from myodex_warp.tasks import registry
 NU = 45
 
 
-def assign_worlds(ntask: int, num_envs: int, weights: tuple[float, ...] = ()) -> np.ndarray:
-  """The task index (num_envs,) of each world: shares by `weights` (largest remainder), tasks interleaved.
+WORLD_ORDERS = ("interleaved", "grouped")
 
-  Interleaving keeps every contiguous chunk of worlds a mix of tasks, which balances the threads of the
-  MuJoCo C backend.
+
+def assign_worlds(ntask: int, num_envs: int, weights: tuple[float, ...] = (), order: str = "interleaved") -> np.ndarray:
+  """The task index (num_envs,) of each world: shares by `weights` (largest remainder), tasks interleaved or
+  grouped (`order`).
+
+  Interleaving keeps every contiguous run of worlds a mix of tasks; grouping puts each task's worlds in one run.
   """
   if weights and len(weights) != ntask:
     raise MyoDexError(f"task_weights has {len(weights)} values for {ntask} tasks; give one weight per task or none")
+  if order not in WORLD_ORDERS:
+    raise MyoDexError(f"unknown world_order {order!r}; accepted: {', '.join(WORLD_ORDERS)}")
   w = np.asarray(weights if weights else [1.0] * ntask, dtype=np.float64)
   if np.any(w <= 0) or not np.all(np.isfinite(w)):
     raise MyoDexError(f"task_weights must be positive, got {list(weights)}")
@@ -55,8 +60,11 @@ def assign_worlds(ntask: int, num_envs: int, weights: tuple[float, ...] = ()) ->
   share = w / w.sum() * (num_envs - ntask)
   counts = 1 + np.floor(share).astype(int)
   counts[np.argsort(-(share - np.floor(share)), kind="stable")[: num_envs - counts.sum()]] += 1
+  grouped = np.repeat(np.arange(ntask), counts)
+  if order == "grouped":
+    return grouped
   position = np.concatenate([(np.arange(c) + 0.5) / c for c in counts])
-  return np.repeat(np.arange(ntask), counts)[np.argsort(position, kind="stable")]
+  return grouped[np.argsort(position, kind="stable")]
 
 
 def actions_to_ctrl(actions: torch.Tensor, muscle: torch.Tensor) -> torch.Tensor:
@@ -91,7 +99,7 @@ class MyoDexEnv:
     self.scenes: list[TaskScene] = [load_task(t, cfg.cache_dir) for t in registry.resolve(cfg.tasks)]
     self.task_names = tuple(s.name for s in self.scenes)
     self.num_envs = cfg.num_envs
-    self.world_task_np = assign_worlds(len(self.scenes), cfg.num_envs, tuple(cfg.task_weights))
+    self.world_task_np = assign_worlds(len(self.scenes), cfg.num_envs, tuple(cfg.task_weights), cfg.world_order)
     objects = registry.objects(s.task for s in self.scenes)
     world_object = np.array([objects.index(self.scenes[t].task.object) for t in self.world_task_np])
     self.mixed = mixed_lib.build_mixed(objects, world_object, cfg.cache_dir)
