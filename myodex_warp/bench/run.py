@@ -12,9 +12,9 @@ meaningful; absolute numbers name the device they ran on. For each batch size an
   rollout       MuJoCo C `mujoco.rollout` on all CPU cores, the same scenes and the same control rate
   memory        peak GPU memory per world (CUDA only)
 
-and prints a table and writes JSON. Physics steps/s are control steps/s times 10. With `--repeats k` the env and
-raw timings alternate k times, the rollout is timed k times, and the medians are reported (every sample is in
-the JSON): on a small CPU machine single timings move by 10-15 % from run to run.
+and prints a table and writes JSON. Physics steps/s are control steps/s times 10. With `--repeats k` the env, raw
+and rollout timings of a batch alternate k times and the medians are reported (every sample is in the JSON): on
+a small CPU machine single timings move by 10-30 % from run to run.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ class BenchArgs:
   train_iterations: int = 0
   """PPO iterations to time per batch (gpu preset, 24 steps per world; the first is warm-up); 0 skips."""
   repeats: int = 1
-  """Time env and raw physics this many times, alternating, and the rollout as often; report the medians."""
+  """Time env, raw physics and rollout this many times each, alternating; report the medians."""
   rollout_max_worlds: int = 2048
   """Worlds of the rollout baseline at most: its throughput is flat beyond a few hundred worlds, and 16384
   worlds on 16 cores would take half a minute per timing."""
@@ -92,74 +92,86 @@ def _physics_cfg(backend: str, args: BenchArgs) -> PhysicsCfg:
   return PhysicsCfg(backend=backend, nconmax=args.nconmax, njmax=args.njmax, ccd_iterations=args.ccd_iterations)
 
 
-def bench_env(tasks: str, nworld: int, device: str, backend: str, args: BenchArgs) -> dict:
-  """Env control steps/s, raw physics steps/s of the same backend and model, and the env's own ms per step.
+class EnvTimer:
+  """Times one env and its backend's raw physics over the same trajectory; `sample()` adds one timing of each.
 
-  Env and raw physics run the same trajectory: from the pre-grasp, under the same controls. Without
-  `episode_resets`, termination and time-out are switched off for the measurement, so every world runs from its
-  pre-grasp without a reset, as the rollout baseline does; with it, random-policy episodes end after a dozen
-  steps and restart from the contact-heavy pre-grasp, as in training.
+  From the pre-grasp, under the same controls. Without `episode_resets`, termination and time-out are switched
+  off for the measurement, so every world runs from its pre-grasp without a reset, as the rollout baseline does;
+  with it, random-policy episodes end after a dozen steps and restart from the contact-heavy pre-grasp, as in
+  training.
   """
-  cfg = EnvCfg(tasks=(tasks,), num_envs=nworld, device=device, physics=_physics_cfg(backend, args), world_order=args.world_order)
-  if not args.episode_resets:
-    cfg.episode_length = args.warmup + 2 * args.steps + args.profile_steps + 1
-    cfg.terminations = TerminationCfg(object_fail=math.inf, hand_fail=math.inf)
-  env = MyoDexEnv(cfg)
-  generator = torch.Generator(device=device).manual_seed(0)
-  actions = torch.rand(args.warmup + args.steps, nworld, NU, device=device, generator=generator) * 2 - 1
-  sync = _sync(device)
-  for k in range(args.warmup):
-    env.step(actions[k])
-  timed = actions[args.warmup :]
-  p = env.physics
-  ctrls = [env.actions_to_ctrl(a).to(p.ctrl.device) for a in timed]
 
-  def env_run() -> float:
-    env.reset()
-    it = iter(timed)
-    return _timed(lambda: env.step(next(it)), args.steps, sync)
+  def __init__(self, tasks: str, nworld: int, device: str, backend: str, args: BenchArgs):
+    cfg = EnvCfg(tasks=(tasks,), num_envs=nworld, device=device, physics=_physics_cfg(backend, args), world_order=args.world_order)
+    if not args.episode_resets:
+      cfg.episode_length = args.warmup + 2 * args.steps + args.profile_steps + 1
+      cfg.terminations = TerminationCfg(object_fail=math.inf, hand_fail=math.inf)
+    self.tasks, self.nworld, self.device, self.backend, self.args = tasks, nworld, device, backend, args
+    if device.startswith("cuda"):
+      torch.cuda.reset_peak_memory_stats(device)
+    self.env = env = MyoDexEnv(cfg)
+    generator = torch.Generator(device=device).manual_seed(0)
+    self.actions = torch.rand(args.warmup + args.steps, nworld, NU, device=device, generator=generator) * 2 - 1
+    self.sync = _sync(device)
+    for k in range(args.warmup):
+      env.step(self.actions[k])
+    self.timed = self.actions[args.warmup :]
+    self.ctrls = [env.actions_to_ctrl(a).to(env.physics.ctrl.device) for a in self.timed]
+    self.env_s: list[float] = []
+    self.raw_s: list[float] = []
 
-  def raw_run() -> float:
-    env.reset()
-    it = iter(ctrls)
+  def _env_run(self) -> float:
+    self.env.reset()
+    it = iter(self.timed)
+    return _timed(lambda: self.env.step(next(it)), self.args.steps, self.sync)
+
+  def _raw_run(self) -> float:
+    self.env.reset()
+    p, it = self.env.physics, iter(self.ctrls)
 
     def raw_step():
       p.ctrl.copy_(next(it))
       p.step()
 
-    return _timed(raw_step, args.steps, sync)
+    return _timed(raw_step, self.args.steps, self.sync)
 
-  env_s, raw_s = [], []
-  for _ in range(args.repeats):
-    env_s.append(env_run())
-    raw_s.append(raw_run())
-  row = {"tasks": tasks, "nworld": nworld, "backend": backend, "episode_resets": args.episode_resets}
-  row["env_steps_per_s"] = float(np.median([nworld * args.steps / t for t in env_s]))
-  row["raw_steps_per_s"] = float(np.median([nworld * args.steps / t for t in raw_s]))
-  row["env_over_raw"] = row["env_steps_per_s"] / row["raw_steps_per_s"]
-  row["env_samples"] = [nworld * args.steps / t for t in env_s]
-  row["raw_samples"] = [nworld * args.steps / t for t in raw_s]
-  overflow = p.overflow()
-  row["overflow"] = overflow.messages
-  row["ncon_max_total"] = overflow.ncon_max
-  row["nefc_max"] = overflow.nefc_max
-  # The env's own work: the same steps with the physics call left out (the state then stays at the pre-grasp).
-  physics_step = p.step
-  p.step = lambda: None
-  try:
-    row["terms_ms_per_step"] = 1e3 * min(env_run() for _ in range(args.repeats)) / args.steps
-  finally:
-    p.step = physics_step
-  if args.profile_steps > 0 and device.startswith("cuda"):
-    env.reset()
-    row["profile"] = _profile(env, actions[: args.profile_steps], Path(args.out).with_name(f"{Path(args.out).stem}_profile_{tasks}_{nworld}.txt"))
-  if device.startswith("cuda"):
-    import warp as wp
+  def sample(self) -> None:
+    self.env_s.append(self._env_run())
+    self.raw_s.append(self._raw_run())
 
-    # MuJoCo Warp allocates from Warp's memory pool, which torch's allocator statistics do not see.
-    peak = wp.get_mempool_used_mem_high(device) + torch.cuda.max_memory_allocated(device)
-    row["peak_memory_per_world_mb"] = peak / nworld / 2**20
-  return row
+  def row(self) -> dict:
+    """The medians of the timings so far, the buffers used, the env's own ms per step and the GPU memory."""
+    args, n, p = self.args, self.nworld, self.env.physics
+    row = {"tasks": self.tasks, "nworld": n, "backend": self.backend, "episode_resets": args.episode_resets}
+    row["env_samples"] = [n * args.steps / t for t in self.env_s]
+    row["raw_samples"] = [n * args.steps / t for t in self.raw_s]
+    row["env_steps_per_s"] = float(np.median(row["env_samples"]))
+    row["raw_steps_per_s"] = float(np.median(row["raw_samples"]))
+    row["env_over_raw"] = row["env_steps_per_s"] / row["raw_steps_per_s"]
+    overflow = p.overflow()
+    row["overflow"] = overflow.messages
+    row["ncon_max_total"] = overflow.ncon_max
+    row["nefc_max"] = overflow.nefc_max
+    # The env's own work: the same steps with the physics call left out (the state then stays at the pre-grasp).
+    physics_step = p.step
+    p.step = lambda: None
+    try:
+      row["terms_ms_per_step"] = 1e3 * min(self._env_run() for _ in range(args.repeats)) / args.steps
+    finally:
+      p.step = physics_step
+    if args.profile_steps > 0 and self.device.startswith("cuda"):
+      self.env.reset()
+      path = Path(args.out).with_name(f"{Path(args.out).stem}_profile_{self.tasks}_{n}.txt")
+      row["profile"] = _profile(self.env, self.actions[: args.profile_steps], path)
+    if self.device.startswith("cuda"):
+      import warp as wp
+
+      # MuJoCo Warp allocates from Warp's memory pool, which torch's allocator statistics do not see. Its buffers
+      # are allocated once, before the graph is captured, so what the pool holds now is this env's peak; the
+      # pool's high-water mark cannot be reset and would carry an earlier, larger batch of the same process.
+      peak = wp.get_mempool_used_mem_current(self.device) + torch.cuda.max_memory_allocated(self.device)
+      row["peak_memory_per_world_mb"] = peak / n / 2**20
+    return row
 
 
 def _profile(env: MyoDexEnv, actions: torch.Tensor, path: Path) -> str:
@@ -175,7 +187,7 @@ def _profile(env: MyoDexEnv, actions: torch.Tensor, path: Path) -> str:
   return str(path)
 
 
-def bench_rollout(tasks: str, nworld: int, args: BenchArgs) -> dict:
+class RolloutTimer:
   """MuJoCo C `mujoco.rollout` on all cores from the pre-grasp, under the env's timed controls (no resets).
 
   Each world steps its own object's model, as in the env. `mujoco.rollout` takes one MjData per thread for every
@@ -183,47 +195,54 @@ def bench_rollout(tasks: str, nworld: int, args: BenchArgs) -> dict:
   object with more geoms. The threads' MjData are therefore made from the mixed model, whose arrays are at least
   as large as any object's (the MuJoCo C backend does the same).
   """
-  import mujoco
-  from mujoco import rollout
 
-  from myodex_warp.envs.myodex_env import assign_worlds
-  from myodex_warp.sim import mixed as mixed_lib
-  from myodex_warp.sim.scene import load_task
-  from myodex_warp.tasks import registry
+  def __init__(self, tasks: str, nworld: int, args: BenchArgs):
+    import mujoco
+    from mujoco import rollout
 
-  nworld = min(nworld, args.rollout_max_worlds)
-  scenes = [load_task(t) for t in registry.resolve(tasks)]
-  world_task = assign_worlds(len(scenes), nworld)
-  objects = registry.objects(s.task for s in scenes)
-  mixed = mixed_lib.build_mixed(objects, np.array([objects.index(scenes[t].task.object) for t in world_task]))
-  singles = [copy.copy(m) for m in mixed.singles]
-  if args.ccd_iterations is not None:
-    for m in singles:
-      m.opt.ccd_iterations = args.ccd_iterations
-  models = [singles[o] for o in mixed.world_object]
-  nthread = os.cpu_count() or 1
-  data = [mujoco.MjData(mixed.model) for _ in range(nthread)]
-  spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-  state = np.zeros((nworld, mujoco.mj_stateSize(models[0], spec)))
-  for w, t in enumerate(world_task):
-    d = mujoco.MjData(models[w])
-    d.qpos[:] = scenes[t].qpos_init
-    mujoco.mj_getState(models[w], d, state[w], spec)
-  # The env's timed actions (same seed) mapped to controls as the env maps them, held for 10 physics steps.
-  generator = torch.Generator().manual_seed(0)
-  actions = (torch.rand(args.warmup + args.steps, nworld, NU, generator=generator) * 2 - 1)[args.warmup :]
-  muscle = torch.tensor(models[0].actuator_dyntype == mujoco.mjtDyn.mjDYN_MUSCLE)
-  ctrl = actions_to_ctrl(actions, muscle).permute(1, 0, 2).double().numpy()
-  nstep = 10 * args.steps
-  control = np.repeat(ctrl, 10, axis=1)
-  samples = []
-  with rollout.Rollout(nthread=nthread) as r:
-    r.rollout(models, data, state, control[:, :10], nstep=10)
-    for _ in range(args.repeats):
-      start = time.perf_counter()
-      r.rollout(models, data, state, control, nstep=nstep)
-      samples.append(nworld * args.steps / (time.perf_counter() - start))
-  return {"tasks": tasks, "nworld": nworld, "backend": "rollout", "nthread": nthread, "env_steps_per_s": float(np.median(samples)), "env_samples": samples}
+    from myodex_warp.envs.myodex_env import assign_worlds
+    from myodex_warp.sim import mixed as mixed_lib
+    from myodex_warp.sim.scene import load_task
+    from myodex_warp.tasks import registry
+
+    self.tasks, self.nworld, self.args = tasks, min(nworld, args.rollout_max_worlds), args
+    nworld = self.nworld
+    scenes = [load_task(t) for t in registry.resolve(tasks)]
+    world_task = assign_worlds(len(scenes), nworld)
+    objects = registry.objects(s.task for s in scenes)
+    mixed = mixed_lib.build_mixed(objects, np.array([objects.index(scenes[t].task.object) for t in world_task]))
+    singles = [copy.copy(m) for m in mixed.singles]
+    if args.ccd_iterations is not None:
+      for m in singles:
+        m.opt.ccd_iterations = args.ccd_iterations
+    self.models = [singles[o] for o in mixed.world_object]
+    self.nthread = os.cpu_count() or 1
+    self.data = [mujoco.MjData(mixed.model) for _ in range(self.nthread)]
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    self.state = np.zeros((nworld, mujoco.mj_stateSize(self.models[0], spec)))
+    for w, t in enumerate(world_task):
+      d = mujoco.MjData(self.models[w])
+      d.qpos[:] = scenes[t].qpos_init
+      mujoco.mj_getState(self.models[w], d, self.state[w], spec)
+    # The env's timed actions (same seed) mapped to controls as the env maps them, held for 10 physics steps.
+    generator = torch.Generator().manual_seed(0)
+    actions = (torch.rand(args.warmup + args.steps, nworld, NU, generator=generator) * 2 - 1)[args.warmup :]
+    muscle = torch.tensor(self.models[0].actuator_dyntype == mujoco.mjtDyn.mjDYN_MUSCLE)
+    ctrl = actions_to_ctrl(actions, muscle).permute(1, 0, 2).double().numpy()
+    self.control = np.repeat(ctrl, 10, axis=1)
+    self.pool = rollout.Rollout(nthread=self.nthread)
+    self.pool.rollout(self.models, self.data, self.state, self.control[:, :10], nstep=10)
+    self.samples: list[float] = []
+
+  def sample(self) -> None:
+    start = time.perf_counter()
+    self.pool.rollout(self.models, self.data, self.state, self.control, nstep=10 * self.args.steps)
+    self.samples.append(self.nworld * self.args.steps / (time.perf_counter() - start))
+
+  def row(self) -> dict:
+    self.pool.close()
+    return {"tasks": self.tasks, "nworld": self.nworld, "backend": "rollout", "nthread": self.nthread,
+            "env_steps_per_s": float(np.median(self.samples)), "env_samples": self.samples}
 
 
 def bench_train(tasks: str, nworld: int, device: str, args: BenchArgs) -> dict:
@@ -286,14 +305,19 @@ def main(args: BenchArgs) -> dict:
   rows = []
   for tasks in args.task_sets:
     for n in sizes:
-      for backend in backends:
-        rows.append(bench_env(tasks, n, device, backend, args))
+      timers: list[EnvTimer | RolloutTimer] = [EnvTimer(tasks, n, device, backend, args) for backend in backends]
+      if args.rollout_baseline:
+        timers.append(RolloutTimer(tasks, n, args))
+      # Alternating the measurements spreads a slow spell of the machine over all of them.
+      for _ in range(args.repeats):
+        for timer in timers:
+          timer.sample()
+      for timer in timers:
+        rows.append(timer.row())
         _print_row(rows[-1])
+      del timers
       if args.train_iterations > 0:
         rows.append(bench_train(tasks, n, device, args))
-        _print_row(rows[-1])
-      if args.rollout_baseline:
-        rows.append(bench_rollout(tasks, n, args))
         _print_row(rows[-1])
   result = {"machine": machine_info(device), "args": asdict(args), "rows": rows}
   Path(args.out).parent.mkdir(parents=True, exist_ok=True)
