@@ -20,6 +20,7 @@ a small CPU machine single timings move by 10-30 % from run to run.
 from __future__ import annotations
 
 import copy
+import gc
 import json
 import math
 import os
@@ -315,7 +316,9 @@ def main(args: BenchArgs) -> dict:
       for timer in timers:
         rows.append(timer.row())
         _print_row(rows[-1])
+      # The batch's buffers go back to the memory pools before the next batch is built and measured.
       del timers
+      gc.collect()
       if args.train_iterations > 0:
         rows.append(bench_train(tasks, n, device, args))
         _print_row(rows[-1])

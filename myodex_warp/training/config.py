@@ -18,7 +18,7 @@ import tyro
 
 from myodex_warp.envs.config import EnvCfg
 from myodex_warp.errors import MyoDexError, unknown_value
-from myodex_warp.sim.physics import check_device
+from myodex_warp.sim.physics import PhysicsCfg, check_device
 from myodex_warp.tasks import registry
 
 KINDS = ("prior", "expert", "finetune")
@@ -190,12 +190,15 @@ def paper_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
 def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
   """Thousands of worlds on one GPU: 4096 worlds × 24 steps, adaptive lr 3e-4, 4 mini-batches.
 
-  Chosen by analogy with massively parallel legged-robot PPO. On one H100 it trains at about 34.5 k samples/s
-  at 4096 worlds and 43.4 k at 8192 (docs/performance.md); whether it learns as well as the paper preset has not
-  been measured. The budget equals the paper's 51.2 M samples.
+  Chosen by analogy with massively parallel legged-robot PPO. Convex collision runs 16 GJK/EPA iterations
+  instead of the model's 35 and each task's worlds are contiguous: 7 % more env throughput on pretrain14, with
+  task metrics unchanged within noise (`myodex parity`, docs/performance.md); `--env.physics.ccd-iterations 35`
+  restores MyoSuite's setting. On one H100 it trains at about 40 k samples/s at 4096 worlds, 48 k at 8192 and
+  53 k at 16384 (`--env.num-envs`); whether it learns as well as the paper preset has not been measured. The
+  budget equals the paper's 51.2 M samples.
   """
   return TrainCfg(
-    env=EnvCfg(tasks=tuple(tasks), num_envs=4096, device="cuda"),
+    env=EnvCfg(tasks=tuple(tasks), num_envs=4096, device="cuda", world_order="grouped", physics=PhysicsCfg(ccd_iterations=16)),
     ppo=PpoCfg(learning_rate=3e-4, schedule="adaptive", num_mini_batches=4),
     runner=RunnerCfg(num_steps_per_env=24, max_samples=51_200_000, save_interval=100),
   )
