@@ -4,11 +4,13 @@
 #   bash scripts/gpu_bench.sh OUT PHASE...
 #
 # Phases, run in the order given:
-#   check   the CUDA tests: no host synchronisation in a step; MuJoCo Warp on CUDA against MuJoCo C
+#   check   the CUDA test of host synchronisation in a step (CHECK_TESTS adds more, e.g.
+#           tests/test_mujoco_backend.py::test_backends_agree for MuJoCo Warp on CUDA against MuJoCo C)
 #   sweep   pretrain14 at 8192 worlds, env and raw physics: interleaved or grouped worlds, ccd_iterations 35 or CCD
 #   table   the performance table: 1024-16384 worlds, pretrain14 and airplane-fly1, training, rollout baseline
 #   train   the gpu preset on pretrain14 for TRAIN_SAMPLES samples (default 25.6 M) at TRAIN_ENVS worlds, then
 #           the physics parity check of the trained policy (baseline against --physics.ccd-iterations CCD)
+#   parity  the physics parity check of the checkpoint PARITY_CKPT
 # Every JSON file and log lands in OUT/results (tarred to OUT/results.tgz after each phase, so a run cut short
 # still returns what it finished). The kernel cache is kept in .warp-cache, so later calls on the same machine
 # skip the compilation.
@@ -27,7 +29,7 @@ for phase in "$@"; do
   log "phase $phase"
   case $phase in
     check)
-      python -m pytest -q -x -p no:cacheprovider tests/test_cuda.py "tests/test_mujoco_backend.py::test_backends_agree" -s \
+      python -m pytest -q -x -p no:cacheprovider tests/test_cuda.py ${CHECK_TESTS:-} -s \
         2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
     sweep)
       for setting in "base:" "grouped:--world-order grouped" "ccd$CCD:--ccd-iterations $CCD" \
@@ -52,7 +54,10 @@ for phase in "$@"; do
       fi
       # Checkpoints stay behind: only the metrics and the resolved config travel back.
       find "$res/runs" -name "*.pt" -delete 2>/dev/null ;;
-    *) log "unknown phase $phase; accepted: check sweep table train" ;;
+    parity)
+      python -m myodex_warp parity --checkpoint "${PARITY_CKPT:?set PARITY_CKPT}" --device cuda --ccd-iterations "$CCD" \
+        --episodes "${PARITY_EPISODES:-64}" --seeds 0 1 2 3 4 5 --out "$res/parity.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
+    *) log "unknown phase $phase; accepted: check sweep table train parity" ;;
   esac
   pack
 done
