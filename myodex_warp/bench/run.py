@@ -124,7 +124,9 @@ class EnvTimer:
   def _env_run(self) -> float:
     self.env.reset()
     it = iter(self.timed)
-    return _timed(lambda: self.env.step(next(it)), self.args.steps, self.sync)
+    # As rsl-rl's runner collects its samples: without autograd's bookkeeping.
+    with torch.inference_mode():
+      return _timed(lambda: self.env.step(next(it)), self.args.steps, self.sync)
 
   def _raw_run(self) -> float:
     self.env.reset()
