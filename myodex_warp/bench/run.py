@@ -19,7 +19,6 @@ a small CPU machine single timings move by 10-30 % from run to run.
 
 from __future__ import annotations
 
-import copy
 import gc
 import json
 import math
@@ -212,13 +211,8 @@ class RolloutTimer:
     nworld = self.nworld
     scenes = [load_task(t) for t in registry.resolve(tasks)]
     world_task = assign_worlds(len(scenes), nworld)
-    objects = registry.objects(s.task for s in scenes)
-    mixed = mixed_lib.build_mixed(objects, np.array([objects.index(scenes[t].task.object) for t in world_task]))
-    singles = [copy.copy(m) for m in mixed.singles]
-    if args.ccd_iterations is not None:
-      for m in singles:
-        m.opt.ccd_iterations = args.ccd_iterations
-    self.models = [singles[o] for o in mixed.world_object]
+    mixed = mixed_lib.build_for_worlds(scenes, world_task)
+    self.models = mixed_lib.world_models(mixed, args.ccd_iterations)
     self.nthread = os.cpu_count() or 1
     self.data = [mujoco.MjData(mixed.model) for _ in range(self.nthread)]
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS

@@ -100,9 +100,7 @@ class MyoDexEnv:
     self.task_names = tuple(s.name for s in self.scenes)
     self.num_envs = cfg.num_envs
     self.world_task_np = assign_worlds(len(self.scenes), cfg.num_envs, tuple(cfg.task_weights), cfg.world_order)
-    objects = registry.objects(s.task for s in self.scenes)
-    world_object = np.array([objects.index(self.scenes[t].task.object) for t in self.world_task_np])
-    self.mixed = mixed_lib.build_mixed(objects, world_object, cfg.cache_dir)
+    self.mixed = mixed_lib.build_for_worlds(self.scenes, self.world_task_np, cfg.cache_dir)
     physics_device = self.device if self.backend == "warp" else "cpu"
     self.physics = make_physics(self.mixed, physics_device, cfg.physics)
     self.model = self.mixed.model

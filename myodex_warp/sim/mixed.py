@@ -17,13 +17,16 @@ collision needs only for meshes that a colliding geom uses, so a mesh reachable 
 
 from __future__ import annotations
 
+import copy
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from myodex_warp.sim import scene as scene_lib
+from myodex_warp.tasks import registry
 
 OBJECT_BODY = "object"
 # Per-world fields taken whole from each object's own scene.
@@ -147,6 +150,26 @@ def build_mixed(objects: tuple[str, ...], world_object: np.ndarray, cache: str |
     if np.any(values != values[:1]):
       fields[field] = values[world_object]
   return MixedModel(model=mjm, objects=objects, singles=singles, object_geoms=object_geoms, world_object=world_object, fields=fields)
+
+
+def build_for_worlds(scenes: Sequence[scene_lib.TaskScene], world_task: np.ndarray, cache: str | os.PathLike | None = None) -> MixedModel:
+  """The mixed model of a batch whose world w holds the task of `scenes[world_task[w]]`."""
+  objects = registry.objects(s.task for s in scenes)
+  world_object = np.array([objects.index(scenes[t].task.object) for t in world_task])
+  return build_mixed(objects, world_object, cache)
+
+
+def world_models(mixed: MixedModel, ccd_iterations: int | None = None) -> list[mujoco.MjModel]:
+  """Each world's own single-object MjModel, (nworld,), for MuJoCo C: one copy per object, shared by its worlds.
+
+  The copies keep the mixed model's reference scenes unchanged when `ccd_iterations` overrides the models'
+  `opt.ccd_iterations`.
+  """
+  models = [copy.copy(single) for single in mixed.singles]
+  if ccd_iterations is not None:
+    for model in models:
+      model.opt.ccd_iterations = ccd_iterations
+  return [models[o] for o in mixed.world_object]
 
 
 def put_mixed(mixed: MixedModel, device=None):

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from myodex_warp.errors import MyoDexError
-from myodex_warp.sim.mixed import MixedModel, put_mixed
+from myodex_warp.sim.mixed import MixedModel, put_mixed, world_models
 
 
 @dataclass
@@ -242,16 +242,11 @@ class MujocoPhysics:
     self.device = device
     self.nworld = mixed.nworld
     self.model_host = mixed.model
-    # Copies keep the mixed model's reference scenes unchanged when ccd_iterations is overridden.
-    models = [copy.copy(single) for single in mixed.singles]
-    if cfg.ccd_iterations is not None:
-      for model in models:
-        model.opt.ccd_iterations = cfg.ccd_iterations
+    self._models = world_models(mixed, cfg.ccd_iterations)
     # MuJoCo C resets a world whose qpos, qvel or qacc turns non-finite to qpos0 and steps on, which would hide
     # the blow-up from the env's non-finite check; MuJoCo Warp has no auto-reset, so both backends now keep NaN.
-    for model in models:
+    for model in self._models:
       model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
-    self._models = [models[o] for o in np.asarray(mixed.world_object)]
     if cfg.nthread is not None and cfg.nthread < 1:
       raise MyoDexError(f"--physics.nthread must be at least 1 or unset (every CPU core), got {cfg.nthread}")
     nthread = min(cfg.nthread or os.cpu_count() or 1, self.nworld)
