@@ -10,6 +10,7 @@
   myodex noise --evals F... --out F.png        success against observation noise
   myodex report --runs DIR... --out F.md       Markdown tables of evaluations beside the paper's, with figures
   myodex bench                                 throughput of physics, env and training
+  myodex profile-train                         where a PPO iteration's time goes: policy, env, physics, update
   myodex parity --checkpoint C ... --out F     whether --ccd-iterations N keeps success, error, orientation within seed noise
 
 Every command's flags come from a dataclass through tyro (`myodex COMMAND --help`). Bad input ends with one
@@ -116,6 +117,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
   "report": ("myodex_warp.analysis.report", "ReportArgs", "main"),
   "bench": ("myodex_warp.bench.run", "BenchArgs", "main"),
   "parity": ("myodex_warp.bench.parity", "ParityArgs", "main"),
+  "profile-train": ("myodex_warp.bench.train_profile", "TrainProfileArgs", "main"),
 }
 
 

@@ -11,6 +11,9 @@
 #   train   the gpu preset on pretrain14 for TRAIN_SAMPLES samples (default 25.6 M) at TRAIN_ENVS worlds, then
 #           the physics parity check of the trained policy (baseline against --physics.ccd-iterations CCD)
 #   parity  the physics parity check of the checkpoint PARITY_CKPT
+#   profile where the gpu preset's PPO iterations spend their time at PROFILE_ENVS worlds (default 32768;
+#           PROFILE_ARGS adds flags of `myodex profile-train`)
+#   bench   one `myodex bench` run with BENCH_ARGS, written to bench_BENCH_NAME.json
 # Every JSON file and log lands in OUT/results (tarred to OUT/results.tgz after each phase, so a run cut short
 # still returns what it finished). The kernel cache is kept in .warp-cache, so later calls on the same machine
 # skip the compilation.
@@ -57,7 +60,13 @@ for phase in "$@"; do
     parity)
       python -m myodex_warp parity --checkpoint "${PARITY_CKPT:?set PARITY_CKPT}" --device cuda --ccd-iterations "$CCD" \
         --episodes "${PARITY_EPISODES:-64}" --seeds 0 1 2 3 4 5 --out "$res/parity.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
-    *) log "unknown phase $phase; accepted: check sweep table train parity" ;;
+    profile)
+      envs=${PROFILE_ENVS:-32768}
+      python -m myodex_warp profile-train --train.env.num-envs "$envs" ${PROFILE_ARGS:-} \
+        --out "$res/profile_$envs.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
+    bench)
+      $B ${BENCH_ARGS:?set BENCH_ARGS} --out "$res/bench_${BENCH_NAME:-run}.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
+    *) log "unknown phase $phase; accepted: check sweep table train parity profile bench" ;;
   esac
   pack
 done

@@ -18,4 +18,52 @@ def test_bench_cpu_writes_documented_json(tmp_path):
   for row in rows.values():
     assert row["tasks"] == "cup-drink1" and row["nworld"] == 2 and row["env_steps_per_s"] > 0
   assert rows["warp"]["raw_steps_per_s"] > 0 and rows["mujoco"]["raw_steps_per_s"] > 0 and rows["warp"]["overflow"] == []
+  train = rows["train"]
+  assert train["iterations"] == 1 and train["collect_steps_per_s"] > train["env_steps_per_s"] and train["update_s_per_iteration"] > 0
   assert rows["warp"]["env_over_raw"] == rows["warp"]["env_steps_per_s"] / rows["warp"]["raw_steps_per_s"]
+
+
+def _profile_args(tmp_path, **kwargs):
+  from myodex_warp.bench.train_profile import TrainProfileArgs
+  from myodex_warp.training.config import gpu_preset
+
+  train = gpu_preset(("cup-drink1",))
+  train.device = "cpu"
+  train.env.num_envs = 2
+  train.runner.num_steps_per_env = 3
+  train.runner.max_samples = 60
+  return TrainProfileArgs(train=train, out=str(tmp_path / "profile.json"), **kwargs)
+
+
+def test_profile_train_phases_add_up(tmp_path):
+  from myodex_warp.bench.train_profile import PHASES, main
+
+  doc = main(_profile_args(tmp_path, iterations=2, random_steps=2, update_precisions=("fp32", "bf16"), update_repeats=1))
+  assert json.loads((tmp_path / "profile.json").read_text())["samples_per_iteration"] == doc["samples_per_iteration"] == 6
+  assert len(doc["iterations"]) == 3
+  for it in doc["iterations"]:
+    assert all(it[p] > 0 for p in PHASES)
+    assert it["physics"] < it["env"]
+    # The phases partition the iteration: collection (its five parts) and update, up to the loop's own calls.
+    parts = it["act"] + it["env"] + it["process"] + it["returns"] + it["other"] + it["update"]
+    assert abs(parts - it["wall_s"]) < 0.05 * it["wall_s"]
+  mean = doc["mean"]
+  assert abs(mean["wall_s"] - (doc["iterations"][1]["wall_s"] + doc["iterations"][2]["wall_s"]) / 2) < 1e-9
+  assert doc["samples_per_s"] == 6 / mean["wall_s"]
+  assert doc["collect_env_steps_per_s"] == 6 / mean["env"]
+  # 60 samples are 10 iterations of 6: startup, the warm-up and 9 more at the mean.
+  assert doc["budget_samples"] == 60
+  expected = doc["startup_s"] + doc["iterations"][0]["wall_s"] + 9 * mean["wall_s"]
+  assert abs(doc["estimated_budget_s"] - expected) < 1e-9
+  assert doc["random_env_steps_per_s"] > 0 and 0 < doc["random_physics_share"] < 1
+  assert set(doc["update_s"]) == {"fp32", "bf16"} and all(len(v) == 1 and v[0] > 0 for v in doc["update_s"].values())
+
+
+def test_profile_train_rejects_unknown_precision(tmp_path):
+  import pytest
+
+  from myodex_warp.bench.train_profile import main
+  from myodex_warp.errors import MyoDexError
+
+  with pytest.raises(MyoDexError, match="'fp16'; accepted: bf16, fp32, tf32"):
+    main(_profile_args(tmp_path, update_precisions=("fp16",)))

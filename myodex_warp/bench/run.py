@@ -8,7 +8,8 @@ meaningful; absolute numbers name the device they ran on. For each batch size an
                 graph of mujoco_warp.step) on the env's own model, over the same trajectory
   terms         the env's own work per step (actions to controls, task terms, resets) with the physics
                 call left out, in ms: what separates env from raw
-  train         PPO training samples/s, collection and update (`--train-iterations`)
+  train         PPO training samples/s, collection and update (`--train-iterations`), with the collection's
+                samples/s alone and the update's seconds per iteration
   rollout       MuJoCo C `mujoco.rollout` on all CPU cores, the same scenes and the same control rate
   memory        peak GPU memory per world (CUDA only)
 
@@ -264,7 +265,16 @@ def bench_train(tasks: str, nworld: int, device: str, args: BenchArgs) -> dict:
     records = read_jsonl(result.run_dir / METRICS)[1:]
   per_iteration = cfg.env.num_envs * cfg.runner.num_steps_per_env
   seconds = sum(per_iteration / r["samples_per_s"] for r in records)
-  return {"tasks": tasks, "nworld": nworld, "backend": "train", "env_steps_per_s": per_iteration * len(records) / seconds, "iterations": len(records)}
+  collect = sum(r["collect_s"] for r in records)
+  return {
+    "tasks": tasks,
+    "nworld": nworld,
+    "backend": "train",
+    "env_steps_per_s": per_iteration * len(records) / seconds,
+    "collect_steps_per_s": per_iteration * len(records) / collect,
+    "update_s_per_iteration": sum(r["update_s"] for r in records) / len(records),
+    "iterations": len(records),
+  }
 
 
 def machine_info(device: str) -> dict:
@@ -329,4 +339,6 @@ def _print_row(row: dict) -> None:
   raw = f"{row['raw_steps_per_s']:>12,.0f}" if "raw_steps_per_s" in row else f"{'':>12}"
   ratio = f"{row['env_over_raw']:>6.2f}" if "env_over_raw" in row else f"{'':>6}"
   terms = f"  terms {row['terms_ms_per_step']:.2f} ms" if "terms_ms_per_step" in row else ""
+  if "collect_steps_per_s" in row:
+    terms = f"  collection {row['collect_steps_per_s']:,.0f} samples/s, update {row['update_s_per_iteration']:.2f} s/iteration"
   print(f"{row['tasks'][:24]:<24} {row['nworld']:>6} {row['backend']:<8} env {row['env_steps_per_s']:>12,.0f} ctrl/s  raw {raw}  env/raw {ratio}{terms}")

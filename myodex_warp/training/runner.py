@@ -7,7 +7,8 @@ A run directory `<log_root>/<run_name>/` holds:
   when the work tree has changes; "unknown" outside git);
 - TensorBoard event files, with the physics' contact and constraint counts (`Physics/ncon_max`, `Physics/nefc_max`);
 - `metrics.jsonl`: one line per iteration with the keys `iteration` (iterations done), `samples` (environment
-  samples done), `wall_time` (s of training, summed over resumed sessions), `samples_per_s`, `mean_reward`
+  samples done), `wall_time` (s of training, summed over resumed sessions), `samples_per_s`, `collect_s` and
+  `update_s` (the iteration's seconds of collection, returns included, and of the PPO update), `mean_reward`
   (mean return of the episodes finished in the iteration; null if none), `step_reward` (mean reward per step),
   `episodes`, `mean_success`, `mean_error` (means over the tasks with a finished episode; null if none) and
   `tasks` ({task: {"success", "error"}});
@@ -264,7 +265,7 @@ def _truncate_metrics(path: Path, iteration: int) -> None:
     atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in kept))
 
 
-class _EpisodeReturns:
+class EpisodeReturns:
   """Sums rewards per world and the returns of the episodes that finish, on the device: no step synchronises."""
 
   def __init__(self, num_envs: int, device: torch.device | str):
@@ -342,6 +343,54 @@ def plot_curve(run_dir: str | Path) -> Path:
 Prior = Callable[[OnPolicyRunner, MyoDexEnv], None]
 
 
+def build(cfg: TrainCfg) -> tuple[MyoDexEnv, RslRlVecEnv, OnPolicyRunner, dict]:
+  """The environment, its rsl-rl adapter, the runner and the runner's `train_cfg` for a resolved config."""
+  env = MyoDexEnv(cfg.env)
+  vec_env = RslRlVecEnv(env, log_interval=cfg.runner.num_steps_per_env)
+  train_cfg = cfg_lib.rsl_rl_cfg(cfg)
+  # rsl-rl's Logger is left without a directory: its learn() would re-create the TensorBoard writer and save
+  # non-atomic checkpoints on every call, so `train` writes TensorBoard, metrics and checkpoints itself.
+  runner = OnPolicyRunner(vec_env, train_cfg, log_dir=None, device=str(env.device))
+  return env, vec_env, runner, train_cfg
+
+
+@dataclass
+class Rollout:
+  """What one iteration's collection leaves besides the algorithm's storage; the tensors stay on the device."""
+
+  obs: TensorDict
+  """The observations after the last step, the first of the next iteration."""
+  reward_sum: torch.Tensor
+  """Sum over the steps of the mean reward over worlds."""
+  nan_seen: torch.Tensor
+  """Whether any observation or reward was NaN."""
+  log: dict
+  """The adapter's last `extras["log"]` (empty if it reported none)."""
+
+
+def collect(alg, vec_env: RslRlVecEnv, obs: TensorDict, returns: EpisodeReturns, num_steps: int) -> Rollout:
+  """Steps every world `num_steps` times under the policy into `alg`'s storage and computes the returns.
+
+  Nothing here waits for the device: the caller reads `nan_seen` once the whole rollout is queued.
+  """
+  device = alg.device
+  reward_sum = torch.zeros((), device=device)
+  nan_seen = torch.zeros((), dtype=torch.bool, device=device)
+  log: dict = {}
+  with torch.inference_mode():
+    for _ in range(num_steps):
+      actions = alg.act(obs)
+      obs, rewards, dones, extras = vec_env.step(actions.to(vec_env.device))
+      nan_seen |= _has_nan(obs, rewards)
+      obs, rewards, dones = obs.to(device), rewards.to(device), dones.to(device)
+      alg.process_env_step(obs, rewards, dones, extras)
+      returns.add(rewards, dones)
+      reward_sum += rewards.mean()
+      log = extras.get("log", log)
+    alg.compute_returns(obs)
+  return Rollout(obs=obs, reward_sum=reward_sum, nan_seen=nan_seen, log=log)
+
+
 def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
   """Runs (or resumes) PPO as configured; returns the run directory, the final checkpoint and the counters.
 
@@ -359,12 +408,7 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
     atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2))
     atomic_write_text(run_dir / "versions.json", json.dumps(versions(), indent=2))
   torch.manual_seed(cfg.seed)
-  env = MyoDexEnv(cfg.env)
-  vec_env = RslRlVecEnv(env, log_interval=cfg.runner.num_steps_per_env)
-  train_cfg = cfg_lib.rsl_rl_cfg(cfg)
-  # rsl-rl's Logger is left without a directory: its learn() would re-create the TensorBoard writer and save
-  # non-atomic checkpoints on every call, so this loop writes TensorBoard, metrics and checkpoints itself.
-  runner = OnPolicyRunner(vec_env, train_cfg, log_dir=None, device=str(env.device))
+  env, vec_env, runner, train_cfg = build(cfg)
   progress = Progress()
   if resume_from is not None:
     data = load_checkpoint(resume_from)
@@ -382,7 +426,7 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
   alg = runner.alg
   alg.train_mode()
   obs = vec_env.get_observations().to(runner.device)
-  returns = _EpisodeReturns(env.num_envs, runner.device)
+  returns = EpisodeReturns(env.num_envs, runner.device)
   checkpoint = resume_from or run_dir / LATEST
   print(
     f"run {run_dir}: {env.num_envs} worlds × {cfg.runner.num_steps_per_env} steps = {n} samples/iteration, "
@@ -390,22 +434,13 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
   )
   while progress.iteration < total:
     start = time.time()
-    reward_sum = torch.zeros((), device=runner.device)
-    nan_seen = torch.zeros((), dtype=torch.bool, device=runner.device)
-    with torch.inference_mode():
-      for _ in range(cfg.runner.num_steps_per_env):
-        actions = alg.act(obs)
-        obs, rewards, dones, extras = vec_env.step(actions.to(vec_env.device))
-        nan_seen |= _has_nan(obs, rewards)
-        obs, rewards, dones = obs.to(runner.device), rewards.to(runner.device), dones.to(runner.device)
-        alg.process_env_step(obs, rewards, dones, extras)
-        returns.add(rewards, dones)
-        reward_sum += rewards.mean()
-      alg.compute_returns(obs)
+    rollout = collect(alg, vec_env, obs, returns, cfg.runner.num_steps_per_env)
+    obs = rollout.obs
     # Checked once per iteration rather than per step, so collection never waits on the device; the env
     # already replaces non-finite worlds, so this guards the terms themselves.
-    if bool(nan_seen):
+    if bool(rollout.nan_seen):
       raise MyoDexError(f"the environment returned NaN observations or rewards in iteration {progress.iteration + 1}")
+    collect_s = time.time() - start
     losses = alg.update()
     # Once per iteration, as it synchronises with the device; the backends warn about buffers that overflowed.
     overflow = env.physics.overflow()
@@ -413,10 +448,11 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
     progress.iteration += 1
     progress.samples += n
     progress.wall_time += dt
-    step_reward = float(reward_sum) / cfg.runner.num_steps_per_env
+    step_reward = float(rollout.reward_sum) / cfg.runner.num_steps_per_env
     record = _metrics_record(progress, dt, n, returns.pop(), step_reward, vec_env.last_metrics)
+    record.update(collect_s=round(collect_s, 3), update_s=round(dt - collect_s, 3))
     append_jsonl(run_dir / METRICS, record)
-    _log_tensorboard(writer, progress.iteration, record, losses, alg, extras.get("log", {}))
+    _log_tensorboard(writer, progress.iteration, record, losses, alg, rollout.log)
     writer.add_scalar("Physics/ncon_max", overflow.ncon_max, progress.iteration)
     writer.add_scalar("Physics/nefc_max", overflow.nefc_max, progress.iteration)
     print(_progress_line(record, total), flush=True)
@@ -442,6 +478,8 @@ def _log_tensorboard(writer: SummaryWriter, it: int, record: dict, losses: dict,
   writer.add_scalar("Loss/learning_rate", alg.learning_rate, it)
   writer.add_scalar("Policy/mean_std", float(alg.get_policy().output_std.detach().mean()), it)
   writer.add_scalar("Perf/samples_per_s", record["samples_per_s"], it)
+  writer.add_scalar("Perf/collect_s", record["collect_s"], it)
+  writer.add_scalar("Perf/update_s", record["update_s"], it)
   writer.add_scalar("Perf/samples", record["samples"], it)
   writer.add_scalar("Train/step_reward", record["step_reward"], it)
   for key in ("mean_reward", "mean_success", "mean_error"):
