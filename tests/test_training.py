@@ -51,6 +51,36 @@ def test_cli_overrides_and_errors():
     check(TrainCfg(kind="teacher"))
 
 
+def test_update_precision(runs):
+  from myodex_warp.training.config import rsl_rl_cfg
+
+  cfg = cpu_preset(TASKS)
+  assert cfg.ppo.update_precision == "fp32" and rsl_rl_cfg(cfg)["algorithm"]["use_mixed_precision"] is False
+  cfg.ppo.update_precision = "bf16"
+  assert rsl_rl_cfg(cfg)["algorithm"]["use_mixed_precision"] is True
+  cfg.ppo.update_precision = "fp16"
+  with pytest.raises(MyoDexError, match="update precision 'fp16'; accepted: bf16, fp32, tf32"):
+    check(cfg)
+
+  class Alg:
+    use_mixed_precision = False
+
+  alg, before = Alg(), torch.backends.cuda.matmul.allow_tf32
+  with runner_lib.update_precision(alg, "tf32"):
+    assert torch.backends.cuda.matmul.allow_tf32 and not alg.use_mixed_precision
+  assert torch.backends.cuda.matmul.allow_tf32 == before
+  with pytest.raises(RuntimeError), runner_lib.update_precision(alg, "bf16"):
+    assert alg.use_mixed_precision and not torch.backends.cuda.matmul.allow_tf32
+    raise RuntimeError("the settings are restored on errors too")
+  assert not alg.use_mixed_precision and torch.backends.cuda.matmul.allow_tf32 == before
+
+  # A bf16 run trains: its losses are finite and its return is logged.
+  result = script("multitask").main(tiny_args(runs, "bf16", iterations=1) + ["--ppo.update-precision", "bf16"])
+  record = runner_lib.read_jsonl(result.run_dir / "metrics.jsonl")[-1]
+  assert math.isfinite(record["step_reward"]) and record["update_s"] > 0
+  assert json.loads((result.run_dir / "config.json").read_text())["ppo"]["update_precision"] == "bf16"
+
+
 def test_multitask_writes_run_and_resumes(prior, runs):
   run_dir = prior.run_dir
   for name in ("config.json", "versions.json", "latest.pt", "model_2.pt", "curve.png", "metrics.jsonl"):

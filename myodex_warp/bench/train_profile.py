@@ -19,6 +19,8 @@ physics, and the update is timed again on the last rollout under each of `--upda
   tf32       TensorFloat-32 matmuls (CUDA; on the CPU the same as fp32)
   bf16       rsl-rl's mixed precision: bfloat16 autocast of the forward pass and the loss
 
+(`ppo.update_precision`, which the timed iterations use).
+
 It prints a table and writes JSON; `estimated_budget_s` is the wall-clock of the preset's whole budget from
 these timings: startup, the warm-up iteration and the remaining iterations at the timed mean.
 """
@@ -39,11 +41,11 @@ from myodex_warp.bench.run import machine_info
 from myodex_warp.envs.myodex_env import NU
 from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.training import config as cfg_lib
+from myodex_warp.training.config import UPDATE_PRECISIONS as PRECISIONS
 from myodex_warp.training.config import TrainCfg, gpu_preset
-from myodex_warp.training.runner import EpisodeReturns, build, collect
+from myodex_warp.training.runner import EpisodeReturns, build, collect, update_precision
 
 PHASES = ("act", "env", "physics", "process", "returns", "other", "update")
-PRECISIONS = ("fp32", "tf32", "bf16")
 
 
 @dataclass
@@ -115,20 +117,15 @@ def _check(args: TrainProfileArgs) -> None:
 
 
 def _time_update(alg, precision: str, repeats: int, sync: Callable[[], None]) -> list[float]:
-  tf32, mixed = torch.backends.cuda.matmul.allow_tf32, alg.use_mixed_precision
-  torch.backends.cuda.matmul.allow_tf32 = precision == "tf32"
-  alg.use_mixed_precision = precision == "bf16"
-  try:
-    samples = []
+  samples = []
+  with update_precision(alg, precision):
     for _ in range(repeats):
       sync()
       start = time.perf_counter()
       alg.update()
       sync()
       samples.append(time.perf_counter() - start)
-    return samples
-  finally:
-    torch.backends.cuda.matmul.allow_tf32, alg.use_mixed_precision = tf32, mixed
+  return samples
 
 
 def main(args: TrainProfileArgs) -> dict:
@@ -155,7 +152,8 @@ def main(args: TrainProfileArgs) -> dict:
     start = time.perf_counter()
     rollout = clock.span("collect", collect, alg, vec_env, obs, returns, steps)
     obs = rollout.obs
-    clock.span("update", alg.update)
+    with update_precision(alg, cfg.ppo.update_precision):
+      clock.span("update", alg.update)
     spans = clock.seconds()
     wall = time.perf_counter() - start
     spans["other"] = spans.pop("collect") - sum(spans[p] for p in ("act", "env", "process", "returns"))

@@ -23,6 +23,7 @@ from myodex_warp.tasks import registry
 
 KINDS = ("prior", "expert", "finetune")
 SCHEDULES = ("fixed", "adaptive")
+UPDATE_PRECISIONS = ("fp32", "tf32", "bf16")
 
 
 @dataclass
@@ -48,6 +49,10 @@ class PpoCfg:
   activation: str = "elu"
   obs_normalization: bool = True
   """Empirical normalisation of the actor's and the critic's observations."""
+  update_precision: str = "fp32"
+  """Arithmetic of the PPO update: `fp32`; `tf32` (TensorFloat-32 matmuls on CUDA, during the update only, so
+  the environment's torch terms keep full float32); `bf16` (rsl-rl's mixed precision: bfloat16 autocast of the
+  update's forward pass and loss). Collection always runs in float32."""
 
 
 @dataclass
@@ -101,6 +106,8 @@ def check(cfg: TrainCfg) -> None:
     raise unknown_value("run kind", cfg.kind, KINDS)
   if cfg.ppo.schedule not in SCHEDULES:
     raise unknown_value("learning-rate schedule", cfg.ppo.schedule, SCHEDULES)
+  if cfg.ppo.update_precision not in UPDATE_PRECISIONS:
+    raise unknown_value("update precision", cfg.ppo.update_precision, UPDATE_PRECISIONS)
   positive = {
     "env.num_envs": cfg.env.num_envs,
     "runner.num_steps_per_env": cfg.runner.num_steps_per_env,
@@ -168,6 +175,7 @@ def rsl_rl_cfg(cfg: TrainCfg) -> dict:
       "max_grad_norm": ppo.max_grad_norm,
       "schedule": ppo.schedule,
       "desired_kl": ppo.desired_kl,
+      "use_mixed_precision": ppo.update_precision == "bf16",
     },
   }
 

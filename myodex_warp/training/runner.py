@@ -35,7 +35,8 @@ import pickle
 import platform
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -368,6 +369,22 @@ class Rollout:
   """The adapter's last `extras["log"]` (empty if it reported none)."""
 
 
+@contextmanager
+def update_precision(alg, precision: str) -> Iterator[None]:
+  """Runs the block's PPO updates of `alg` in `precision` (`ppo.update_precision`), restoring torch's settings after.
+
+  TensorFloat-32 is a process-wide torch switch; it is set for the update alone, as the environment's torch
+  terms (quaternions, rotation errors) need full float32.
+  """
+  tf32, mixed = torch.backends.cuda.matmul.allow_tf32, alg.use_mixed_precision
+  torch.backends.cuda.matmul.allow_tf32 = precision == "tf32"
+  alg.use_mixed_precision = precision == "bf16"
+  try:
+    yield
+  finally:
+    torch.backends.cuda.matmul.allow_tf32, alg.use_mixed_precision = tf32, mixed
+
+
 def collect(alg, vec_env: RslRlVecEnv, obs: TensorDict, returns: EpisodeReturns, num_steps: int) -> Rollout:
   """Steps every world `num_steps` times under the policy into `alg`'s storage and computes the returns.
 
@@ -441,7 +458,8 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
     if bool(rollout.nan_seen):
       raise MyoDexError(f"the environment returned NaN observations or rewards in iteration {progress.iteration + 1}")
     collect_s = time.time() - start
-    losses = alg.update()
+    with update_precision(alg, cfg.ppo.update_precision):
+      losses = alg.update()
     # Once per iteration, as it synchronises with the device; the backends warn about buffers that overflowed.
     overflow = env.physics.overflow()
     dt = time.time() - start
