@@ -322,9 +322,13 @@ def main(args: BenchArgs) -> dict:
       for timer in timers:
         rows.append(timer.row())
         _print_row(rows[-1])
-      # The batch's buffers go back to the memory pools before the next batch is built and measured.
+      # The batch's buffers go back to the memory pools before the next batch is built and measured. torch's
+      # cached blocks are returned to the driver as well: MuJoCo Warp allocates from Warp's own pool and cannot
+      # use them, and at 32768 worlds the training row's env did not fit beside the cache of the timed one.
       del timers
       gc.collect()
+      if on_cuda:
+        torch.cuda.empty_cache()
       if args.train_iterations > 0:
         rows.append(bench_train(tasks, n, device, args))
         _print_row(rows[-1])
