@@ -14,6 +14,8 @@
 #   profile where the gpu preset's PPO iterations spend their time at PROFILE_ENVS worlds (default 32768;
 #           PROFILE_ARGS adds flags of `myodex profile-train`)
 #   bench   one `myodex bench` run with BENCH_ARGS, written to bench_BENCH_NAME.json
+#   ppo     the PPO machinery alone on synthetic rollouts (scripts/ppo_update_bench.py at PPO_ENVS worlds); it
+#           compiles nothing, so it can run first
 # Every JSON file and log lands in OUT/results (tarred to OUT/results.tgz after each phase, so a run cut short
 # still returns what it finished). The kernel cache is kept in .warp-cache, so later calls on the same machine
 # skip the compilation.
@@ -66,7 +68,10 @@ for phase in "$@"; do
         --out "$res/profile_$envs.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
     bench)
       $B ${BENCH_ARGS:?set BENCH_ARGS} --out "$res/bench_${BENCH_NAME:-run}.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
-    *) log "unknown phase $phase; accepted: check sweep table train parity profile bench" ;;
+    ppo)
+      python scripts/ppo_update_bench.py ${PPO_ENVS:-8192 16384 32768 65536} --out "$res/ppo_update.json" 2>&1 \
+        | grep -v "^ \|^Actor\|^Critic\|^)" | tee -a "$res/log.txt" ;;
+    *) log "unknown phase $phase; accepted: check sweep table train parity profile bench ppo" ;;
   esac
   pack
 done

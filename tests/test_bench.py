@@ -3,6 +3,9 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_bench_cpu_writes_documented_json(tmp_path):
@@ -67,3 +70,15 @@ def test_profile_train_rejects_unknown_precision(tmp_path):
 
   with pytest.raises(MyoDexError, match="'fp16'; accepted: bf16, fp32, tf32"):
     main(_profile_args(tmp_path, update_precisions=("fp16",)))
+
+
+def test_ppo_update_bench_writes_timings(tmp_path):
+  out = tmp_path / "ppo.json"
+  cmd = [sys.executable, "scripts/ppo_update_bench.py", "16", "--out", str(out)]
+  run = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+  assert run.returncode == 0, run.stderr[-2000:]
+  (row,) = json.loads(out.read_text())["rows"]
+  # gpu preset: 24 steps per world; three timings of the collection calls, three of each update precision.
+  assert (row["num_envs"], row["samples"]) == (16, 16 * 24)
+  assert len(row["rollout_s"]) == 3 and all(t > 0 for t in row["rollout_s"])
+  assert set(row["update_s"]) == {"fp32", "tf32", "bf16"} and all(len(v) == 3 and min(v) > 0 for v in row["update_s"].values())

@@ -14,6 +14,7 @@ import torch
 from myodex_warp.analysis.report import load_eval
 from myodex_warp.errors import MyoDexError
 from myodex_warp.training import finetune as finetune_lib
+from myodex_warp.training import precision as precision_lib
 from myodex_warp.training import runner as runner_lib
 from myodex_warp.training.config import TrainCfg, check, cpu_preset, gpu_preset, paper_preset, parse_cli, samples_per_iteration
 from myodex_warp.training.distill import DistillCfg, distill
@@ -66,10 +67,10 @@ def test_update_precision(runs):
     use_mixed_precision = False
 
   alg, before = Alg(), torch.backends.cuda.matmul.allow_tf32
-  with runner_lib.update_precision(alg, "tf32"):
+  with precision_lib.update_precision(alg, "tf32"):
     assert torch.backends.cuda.matmul.allow_tf32 and not alg.use_mixed_precision
   assert torch.backends.cuda.matmul.allow_tf32 == before
-  with pytest.raises(RuntimeError), runner_lib.update_precision(alg, "bf16"):
+  with pytest.raises(RuntimeError), precision_lib.update_precision(alg, "bf16"):
     assert alg.use_mixed_precision and not torch.backends.cuda.matmul.allow_tf32
     raise RuntimeError("the settings are restored on errors too")
   assert not alg.use_mixed_precision and torch.backends.cuda.matmul.allow_tf32 == before

@@ -43,7 +43,8 @@ from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.training import config as cfg_lib
 from myodex_warp.training.config import UPDATE_PRECISIONS as PRECISIONS
 from myodex_warp.training.config import TrainCfg, gpu_preset
-from myodex_warp.training.runner import EpisodeReturns, build, collect, update_precision
+from myodex_warp.training.precision import update_precision
+from myodex_warp.training.runner import EpisodeReturns, build, collect
 
 PHASES = ("act", "env", "physics", "process", "returns", "other", "update")
 

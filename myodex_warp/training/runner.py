@@ -35,8 +35,7 @@ import pickle
 import platform
 import subprocess
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -58,6 +57,7 @@ from myodex_warp.errors import MyoDexError
 from myodex_warp.files import atomic_write, atomic_write_text
 from myodex_warp.training import config as cfg_lib
 from myodex_warp.training.config import TrainCfg
+from myodex_warp.training.precision import update_precision
 
 LATEST = "latest.pt"
 METRICS = "metrics.jsonl"
@@ -367,22 +367,6 @@ class Rollout:
   """Whether any observation or reward was NaN."""
   log: dict
   """The adapter's last `extras["log"]` (empty if it reported none)."""
-
-
-@contextmanager
-def update_precision(alg, precision: str) -> Iterator[None]:
-  """Runs the block's PPO updates of `alg` in `precision` (`ppo.update_precision`), restoring torch's settings after.
-
-  TensorFloat-32 is a process-wide torch switch; it is set for the update alone, as the environment's torch
-  terms (quaternions, rotation errors) need full float32.
-  """
-  tf32, mixed = torch.backends.cuda.matmul.allow_tf32, alg.use_mixed_precision
-  torch.backends.cuda.matmul.allow_tf32 = precision == "tf32"
-  alg.use_mixed_precision = precision == "bf16"
-  try:
-    yield
-  finally:
-    torch.backends.cuda.matmul.allow_tf32, alg.use_mixed_precision = tf32, mixed
 
 
 def collect(alg, vec_env: RslRlVecEnv, obs: TensorDict, returns: EpisodeReturns, num_steps: int) -> Rollout:
