@@ -15,26 +15,20 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import torch
 from rsl_rl.algorithms import PPO
 from tensordict import TensorDict
 
+from myodex_warp.bench.run import device_sync, timed
+from myodex_warp.envs.myodex_env import NU
 from myodex_warp.training.config import UPDATE_PRECISIONS, gpu_preset, rsl_rl_cfg
 from myodex_warp.training.precision import update_precision
 
+# The size of the default policy observation (`MyoDexEnv.obs_dims["policy"]` on pretrain14).
 OBS_DIM = 271
-NU = 45
-
-
 DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
-
-
-def _sync() -> None:
-  if DEVICE == "cuda":
-    torch.cuda.synchronize()
 
 
 class _Env:
@@ -43,14 +37,7 @@ class _Env:
 
 
 def _timed(fn, repeats: int) -> list[float]:
-  out = []
-  for _ in range(repeats):
-    _sync()
-    start = time.perf_counter()
-    fn()
-    _sync()
-    out.append(time.perf_counter() - start)
-  return out
+  return [timed(fn, 1, device_sync(DEVICE)) for _ in range(repeats)]
 
 
 def bench(num_envs: int, repeats: int = 3) -> dict:

@@ -76,16 +76,17 @@ class BenchArgs:
   """The env's `world_order` (interleaved or grouped), for env, raw and training."""
 
 
-def _timed(fn, steps: int, sync) -> float:
+def timed(fn, calls: int, sync) -> float:
+  """Seconds of `calls` calls of `fn`, with `sync` (the device's synchronisation) before and after."""
   sync()
   start = time.perf_counter()
-  for _ in range(steps):
+  for _ in range(calls):
     fn()
   sync()
   return time.perf_counter() - start
 
 
-def _sync(device: str):
+def device_sync(device: str):
   return torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
 
 
@@ -113,7 +114,7 @@ class EnvTimer:
     self.env = env = MyoDexEnv(cfg)
     generator = torch.Generator(device=device).manual_seed(0)
     self.actions = torch.rand(args.warmup + args.steps, nworld, NU, device=device, generator=generator) * 2 - 1
-    self.sync = _sync(device)
+    self.sync = device_sync(device)
     for k in range(args.warmup):
       env.step(self.actions[k])
     self.timed = self.actions[args.warmup :]
@@ -126,7 +127,7 @@ class EnvTimer:
     it = iter(self.timed)
     # As rsl-rl's runner collects its samples: without autograd's bookkeeping.
     with torch.inference_mode():
-      return _timed(lambda: self.env.step(next(it)), self.args.steps, self.sync)
+      return timed(lambda: self.env.step(next(it)), self.args.steps, self.sync)
 
   def _raw_run(self) -> float:
     self.env.reset()
@@ -136,7 +137,7 @@ class EnvTimer:
       p.ctrl.copy_(next(it))
       p.step()
 
-    return _timed(raw_step, self.args.steps, self.sync)
+    return timed(raw_step, self.args.steps, self.sync)
 
   def sample(self) -> None:
     self.env_s.append(self._env_run())

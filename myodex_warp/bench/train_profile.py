@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from myodex_warp.bench.run import machine_info
+from myodex_warp.bench.run import device_sync, machine_info, timed
 from myodex_warp.envs.myodex_env import NU
 from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.training import config as cfg_lib
@@ -118,15 +118,8 @@ def _check(args: TrainProfileArgs) -> None:
 
 
 def _time_update(alg, precision: str, repeats: int, sync: Callable[[], None]) -> list[float]:
-  samples = []
   with update_precision(alg, precision):
-    for _ in range(repeats):
-      sync()
-      start = time.perf_counter()
-      alg.update()
-      sync()
-      samples.append(time.perf_counter() - start)
-  return samples
+    return [timed(alg.update, 1, sync) for _ in range(repeats)]
 
 
 def main(args: TrainProfileArgs) -> dict:
@@ -137,7 +130,7 @@ def main(args: TrainProfileArgs) -> dict:
   env, vec_env, runner, _ = build(cfg)
   startup_s = time.perf_counter() - t0
   device = str(env.device)
-  sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+  sync = device_sync(device)
   alg, steps = runner.alg, cfg.runner.num_steps_per_env
   n = cfg_lib.samples_per_iteration(cfg)
   alg.train_mode()
