@@ -59,6 +59,8 @@ def test_profile_train_phases_add_up(tmp_path):
   expected = doc["startup_s"] + doc["iterations"][0]["wall_s"] + 9 * mean["wall_s"]
   assert abs(doc["estimated_budget_s"] - expected) < 1e-9
   assert doc["random_env_steps_per_s"] > 0 and 0 < doc["random_physics_share"] < 1
+  # The hand rests against its joint limits, so the busiest world has constraint rows, within the buffer.
+  assert 0 < doc["nefc_max"] <= doc["args"]["train"]["env"]["physics"]["njmax"] and doc["ncon_max"] >= 0
   assert set(doc["update_s"]) == {"fp32", "bf16"} and all(len(v) == 1 and v[0] > 0 for v in doc["update_s"].values())
 
 

@@ -153,6 +153,7 @@ def main(args: TrainProfileArgs) -> dict:
     spans["other"] = spans.pop("collect") - sum(spans[p] for p in ("act", "env", "process", "returns"))
     iterations.append({"wall_s": wall, "samples_per_s": n / wall, **{p: spans[p] for p in PHASES}})
     print(f"iteration {k}{' (warm-up)' if k == 0 else ''}: {wall:.2f} s, {n / wall:,.0f} samples/s", flush=True)
+  usage = env.physics.overflow()
   timed = iterations[1:]
   mean = {key: float(np.mean([it[key] for it in timed])) for key in ("wall_s", *PHASES)}
   result = {
@@ -166,7 +167,10 @@ def main(args: TrainProfileArgs) -> dict:
     "mean": mean,
     "samples_per_s": n / mean["wall_s"],
     "collect_env_steps_per_s": n / mean["env"],
-    "overflow": env.physics.overflow().messages,
+    # The last step's buffer usage, to size nconmax and njmax from the states a policy visits.
+    "ncon_max": usage.ncon_max,
+    "nefc_max": usage.nefc_max,
+    "overflow": usage.messages,
   }
   total = cfg_lib.total_iterations(cfg)
   result["budget_samples"] = total * n
@@ -194,7 +198,8 @@ def _print(result: dict) -> None:
         f"startup {result['startup_s']:.1f} s, warm-up iteration {result['warmup_iteration_s']:.1f} s")
   for phase in PHASES:
     print(f"  {phase:<8} {mean[phase]:8.3f} s  {mean[phase] / mean['wall_s']:6.1%}")
-  print(f"  env under the policy: {result['collect_env_steps_per_s']:,.0f} ctrl/s")
+  print(f"  env under the policy: {result['collect_env_steps_per_s']:,.0f} ctrl/s; last step: {result['ncon_max']} contacts "
+        f"(MuJoCo Warp: all worlds), {result['nefc_max']} constraint rows in the busiest world")
   if "random_env_steps_per_s" in result:
     print(f"  env under random actions: {result['random_env_steps_per_s']:,.0f} ctrl/s")
   for precision, samples in result["update_s"].items():
