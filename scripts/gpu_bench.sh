@@ -12,7 +12,7 @@
 #           the physics parity check of the trained policy (baseline against --physics.ccd-iterations CCD)
 #   parity  the physics parity check of the checkpoint PARITY_CKPT
 #   profile where the gpu preset's PPO iterations spend their time at PROFILE_ENVS worlds (default 32768;
-#           PROFILE_ARGS adds flags of `myodex profile-train`)
+#           PROFILE_ARGS adds flags of `myodex profile-train`, e.g. --kernel-profile-steps 5)
 #   bench   one `myodex bench` run with BENCH_ARGS, written to bench_BENCH_NAME.json
 #   ppo     the PPO machinery alone on synthetic rollouts (scripts/ppo_update_bench.py at PPO_ENVS worlds); it
 #           compiles nothing, so it can run first

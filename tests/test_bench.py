@@ -41,7 +41,8 @@ def _profile_args(tmp_path, **kwargs):
 def test_profile_train_phases_add_up(tmp_path):
   from myodex_warp.bench.train_profile import PHASES, main
 
-  doc = main(_profile_args(tmp_path, iterations=2, random_steps=2, update_precisions=("fp32", "bf16"), update_repeats=1))
+  doc = main(_profile_args(tmp_path, iterations=2, random_steps=2, update_precisions=("fp32", "bf16"), update_repeats=1,
+                           kernel_profile_steps=2))
   assert json.loads((tmp_path / "profile.json").read_text())["samples_per_iteration"] == doc["samples_per_iteration"] == 6
   assert len(doc["iterations"]) == 3
   for it in doc["iterations"]:
@@ -62,6 +63,9 @@ def test_profile_train_phases_add_up(tmp_path):
   # The hand rests against its joint limits, so the busiest world has constraint rows, within the buffer.
   assert 0 < doc["nefc_max"] <= doc["args"]["train"]["env"]["physics"]["njmax"] and doc["ncon_max"] >= 0
   assert set(doc["update_s"]) == {"fp32", "bf16"} and all(len(v) == 1 and v[0] > 0 for v in doc["update_s"].values())
+  # On the CPU the profile lists torch's operations of the two steps, the env's quaternion products among them.
+  table = (tmp_path / "profile_kernels.txt").read_text()
+  assert doc["kernel_profile"] == str(tmp_path / "profile_kernels.txt") and "Self CPU" in table and "aten::" in table
 
 
 def test_profile_train_rejects_unknown_precision(tmp_path):

@@ -131,7 +131,9 @@ def test_backends_agree(mixed, tasks, device):
   Before every control step Warp's state is set to the C state, so each comparison measures one control step:
   differences between float32 and float64 grow chaotically through the contacts otherwise. Measured worst
   differences per control step (seeds 4-6): qpos 2.0e-3, in the airplane's object hinges while its contacts
-  form, and below 6e-4 elsewhere; object COM 1.1e-4; act 1.5e-7. The tolerances leave a margin of 2.5-9.
+  form, and below 6e-4 elsewhere; object COM 1.1e-4; act 1.5e-7. The tolerances leave a margin of 2.5-9. On
+  CUDA (one H200, seed 4) qpos reached 4.4e-3 and the object COM 2.0e-4: the GPU rounds its float32 arithmetic
+  differently (fused multiply-adds, the order of parallel sums), so its qpos tolerance is twice as wide.
   """
   c_physics = _mujoco_physics(mixed, tasks)
   warp = WarpPhysics(mixed, device, PhysicsCfg(backend="warp"))
@@ -156,6 +158,6 @@ def test_backends_agree(mixed, tasks, device):
     worst = np.maximum(worst, torch.stack(errors, 1).numpy())
   print("worst |warp - mujoco| (qpos, act, object COM) per world:", worst)
   assert not warp.overflow().overflowed
-  assert (worst[:, 0] < 5e-3).all(), worst
+  assert (worst[:, 0] < (5e-3 if device == "cpu" else 1e-2)).all(), worst
   assert (worst[:, 1] < 1e-6).all(), worst
   assert (worst[:, 2] < 1e-3).all(), worst

@@ -166,7 +166,7 @@ class EnvTimer:
     if args.profile_steps > 0 and self.device.startswith("cuda"):
       self.env.reset()
       path = Path(args.out).with_name(f"{Path(args.out).stem}_profile_{self.tasks}_{n}.txt")
-      row["profile"] = _profile(self.env, self.actions[: args.profile_steps], path)
+      row["profile"] = profile_kernels(self.env, self.actions[: args.profile_steps], path)
     if self.device.startswith("cuda"):
       import warp as wp
 
@@ -178,16 +178,23 @@ class EnvTimer:
     return row
 
 
-def _profile(env: MyoDexEnv, actions: torch.Tensor, path: Path) -> str:
-  """Profiles env steps on the GPU and writes the kernels sorted by their total GPU time to `path`."""
+def profile_kernels(env: MyoDexEnv, actions: torch.Tensor, path: Path) -> str:
+  """Profiles env steps under `actions` (nstep, nworld, nu) and writes the operations sorted by their own time.
+
+  On CUDA, CUPTI sees every kernel, MuJoCo Warp's graph-launched ones too, and the table is sorted by GPU time;
+  on the CPU it lists torch's operations by CPU time (the MuJoCo C physics shows only as the time around them).
+  """
   from torch.profiler import ProfilerActivity, profile
 
-  with profile(activities=[ProfilerActivity.CPU, ProfilerActivity.CUDA]) as prof:
+  cuda = str(env.device).startswith("cuda")
+  activities = [ProfilerActivity.CPU, ProfilerActivity.CUDA] if cuda else [ProfilerActivity.CPU]
+  with profile(activities=activities) as prof:
     for a in actions:
       env.step(a)
-    torch.cuda.synchronize()
+    device_sync(str(env.device))()
   path.parent.mkdir(parents=True, exist_ok=True)
-  path.write_text(prof.key_averages().table(sort_by="self_device_time_total", row_limit=40, max_name_column_width=70))
+  sort_by = "self_device_time_total" if cuda else "self_cpu_time_total"
+  path.write_text(prof.key_averages().table(sort_by=sort_by, row_limit=40, max_name_column_width=70))
   return str(path)
 
 

@@ -19,7 +19,9 @@ physics, and the update is timed again on the last rollout under each of `--upda
   tf32       TensorFloat-32 matmuls (CUDA; on the CPU the same as fp32)
   bf16       rsl-rl's mixed precision: bfloat16 autocast of the forward pass and the loss
 
-(`ppo.update_precision`, which the timed iterations use).
+(`ppo.update_precision`, which the timed iterations use). With `--kernel-profile-steps`, a last few env steps
+from the same states run under torch.profiler, which on CUDA lists MuJoCo Warp's kernels by GPU time: the
+kernel profile of the states training visits, which cost more physics than the benchmark's trajectory.
 
 It prints a table and writes JSON; `estimated_budget_s` is the wall-clock of the preset's whole budget from
 these timings: startup, the warm-up iteration and the remaining iterations at the timed mean.
@@ -37,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from myodex_warp.bench.run import device_sync, machine_info, timed
+from myodex_warp.bench.run import device_sync, machine_info, profile_kernels, timed
 from myodex_warp.envs.myodex_env import NU
 from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.training import config as cfg_lib
@@ -61,6 +63,9 @@ class TrainProfileArgs:
   update_precisions: tuple[str, ...] = PRECISIONS
   """The update timed again on the last rollout under each of fp32, tf32, bf16 (empty skips)."""
   update_repeats: int = 2
+  kernel_profile_steps: int = 0
+  """Env steps under uniform random actions from the states training reached, profiled with torch.profiler last
+  (on CUDA every kernel by GPU time); the table is written beside `out` as `<stem>_kernels.txt`. 0 skips."""
   out: str = "train_profile.json"
 
 
@@ -110,8 +115,9 @@ def _check(args: TrainProfileArgs) -> None:
   for name in ("iterations", "update_repeats"):
     if getattr(args, name) < 1:
       raise MyoDexError(f"--{name.replace('_', '-')} is {getattr(args, name)}; it must be at least 1")
-  if args.random_steps < 0:
-    raise MyoDexError(f"--random-steps is {args.random_steps}; give 0 (skip) or more")
+  for name in ("random_steps", "kernel_profile_steps"):
+    if getattr(args, name) < 0:
+      raise MyoDexError(f"--{name.replace('_', '-')} is {getattr(args, name)}; give 0 (skip) or more")
   for precision in args.update_precisions:
     if precision not in PRECISIONS:
       raise unknown_value("update precision", precision, PRECISIONS)
@@ -175,16 +181,20 @@ def main(args: TrainProfileArgs) -> dict:
   total = cfg_lib.total_iterations(cfg)
   result["budget_samples"] = total * n
   result["estimated_budget_s"] = startup_s + iterations[0]["wall_s"] + (total - 1) * mean["wall_s"]
+  generator = torch.Generator(device=device).manual_seed(0)
+  actions = torch.rand(args.random_steps + args.kernel_profile_steps, env.num_envs, NU, device=device, generator=generator) * 2 - 1
   if args.random_steps > 0:
-    generator = torch.Generator(device=device).manual_seed(0)
-    actions = torch.rand(args.random_steps, env.num_envs, NU, device=device, generator=generator) * 2 - 1
     with torch.inference_mode():
-      for a in actions:
+      for a in actions[: args.random_steps]:
         clock.span("env", env.step, a)
     spans = clock.seconds()
     result["random_env_steps_per_s"] = env.num_envs * args.random_steps / spans["env"]
     result["random_physics_share"] = spans["physics"] / spans["env"]
   result["update_s"] = {p: _time_update(alg, p, args.update_repeats, sync) for p in args.update_precisions}
+  if args.kernel_profile_steps > 0:
+    path = Path(args.out).with_name(f"{Path(args.out).stem}_kernels.txt")
+    with torch.inference_mode():
+      result["kernel_profile"] = profile_kernels(env, actions[args.random_steps :], path)
   _print(result)
   Path(args.out).parent.mkdir(parents=True, exist_ok=True)
   Path(args.out).write_text(json.dumps(result, indent=1))

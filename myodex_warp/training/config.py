@@ -201,12 +201,16 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
   Chosen by analogy with massively parallel legged-robot PPO. Convex collision runs 16 GJK/EPA iterations
   instead of the model's 35 and each task's worlds are contiguous: 7 % more env throughput on pretrain14, with
   task metrics unchanged within noise (`myodex parity`, docs/performance.md); `--env.physics.ccd-iterations 35`
-  restores MyoSuite's setting. On one H100 it trains at about 40 k samples/s at 4096 worlds, 48 k at 8192 and
-  53 k at 16384 (`--env.num-envs`); whether it learns as well as the paper preset has not been measured. The
-  budget equals the paper's 51.2 M samples.
+  restores MyoSuite's setting. The contact and constraint buffers are sized from training's own states (about
+  14 contacts per world and at most 312 constraint rows at 32768 worlds): 64 and 480 per world gave 2 % more
+  throughput than 160 and 600; results do not depend on them while nothing overflows, which training checks
+  every iteration. On one H100 it trains at about 40 k samples/s at 4096
+  worlds, 48 k at 8192 and 53 k at 16384 (`--env.num-envs`), and on one H200 at 57 k at 32768; whether it learns
+  as well as the paper preset has not been measured. The budget equals the paper's 51.2 M samples.
   """
+  physics = PhysicsCfg(ccd_iterations=16, nconmax=64, njmax=480)
   return TrainCfg(
-    env=EnvCfg(tasks=tuple(tasks), num_envs=4096, device="cuda", world_order="grouped", physics=PhysicsCfg(ccd_iterations=16)),
+    env=EnvCfg(tasks=tuple(tasks), num_envs=4096, device="cuda", world_order="grouped", physics=physics),
     ppo=PpoCfg(learning_rate=3e-4, schedule="adaptive", num_mini_batches=4),
     runner=RunnerCfg(num_steps_per_env=24, max_samples=51_200_000, save_interval=100),
   )
