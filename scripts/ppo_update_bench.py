@@ -22,9 +22,9 @@ from rsl_rl.algorithms import PPO
 from tensordict import TensorDict
 
 from myodex_warp.bench.run import device_sync, timed
+from myodex_warp.bench.train_profile import time_update
 from myodex_warp.envs.myodex_env import NU
 from myodex_warp.training.config import UPDATE_PRECISIONS, gpu_preset, rsl_rl_cfg
-from myodex_warp.training.precision import update_precision
 
 # The size of the default policy observation (`MyoDexEnv.obs_dims["policy"]` on pretrain14).
 OBS_DIM = 271
@@ -68,9 +68,8 @@ def bench(num_envs: int, repeats: int = 3) -> dict:
 
   result = {"num_envs": num_envs, "samples": num_envs * steps, "rollout_s": _timed(rollout, repeats), "update_s": {}}
   for precision in UPDATE_PRECISIONS:
-    with update_precision(alg, precision):
-      # The first update of each precision warms its kernels up and is left out.
-      result["update_s"][precision] = _timed(alg.update, repeats + 1)[1:]
+    # The first update of each precision warms its kernels up and is left out.
+    result["update_s"][precision] = time_update(alg, precision, repeats + 1, device_sync(DEVICE))[1:]
   return result
 
 

@@ -90,6 +90,16 @@ def device_sync(device: str):
   return torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
 
 
+def uniform_actions(nstep: int, nworld: int, device: str = "cpu") -> torch.Tensor:
+  """(nstep, nworld, NU) uniform random actions in [-1, 1] from a generator seeded 0 on `device`.
+
+  The benchmark's trajectories: the same arguments give the same actions, so the env, raw physics and rollout
+  timings of one batch follow the same controls (the rollout's CPU draw equals the env's on the CPU).
+  """
+  generator = torch.Generator(device=device).manual_seed(0)
+  return torch.rand(nstep, nworld, NU, device=device, generator=generator) * 2 - 1
+
+
 def _physics_cfg(backend: str, args: BenchArgs) -> PhysicsCfg:
   return PhysicsCfg(backend=backend, nconmax=args.nconmax, njmax=args.njmax, ccd_iterations=args.ccd_iterations)
 
@@ -112,8 +122,7 @@ class EnvTimer:
     if device.startswith("cuda"):
       torch.cuda.reset_peak_memory_stats(device)
     self.env = env = MyoDexEnv(cfg)
-    generator = torch.Generator(device=device).manual_seed(0)
-    self.actions = torch.rand(args.warmup + args.steps, nworld, NU, device=device, generator=generator) * 2 - 1
+    self.actions = uniform_actions(args.warmup + args.steps, nworld, device)
     self.sync = device_sync(device)
     for k in range(args.warmup):
       env.step(self.actions[k])
@@ -231,8 +240,7 @@ class RolloutTimer:
       d.qpos[:] = scenes[t].qpos_init
       mujoco.mj_getState(self.models[w], d, self.state[w], spec)
     # The env's timed actions (same seed) mapped to controls as the env maps them, held for 10 physics steps.
-    generator = torch.Generator().manual_seed(0)
-    actions = (torch.rand(args.warmup + args.steps, nworld, NU, generator=generator) * 2 - 1)[args.warmup :]
+    actions = uniform_actions(args.warmup + args.steps, nworld)[args.warmup :]
     muscle = torch.tensor(self.models[0].actuator_dyntype == mujoco.mjtDyn.mjDYN_MUSCLE)
     ctrl = actions_to_ctrl(actions, muscle).permute(1, 0, 2).double().numpy()
     self.control = np.repeat(ctrl, 10, axis=1)

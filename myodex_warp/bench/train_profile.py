@@ -39,8 +39,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from myodex_warp.bench.run import device_sync, machine_info, profile_kernels, timed
-from myodex_warp.envs.myodex_env import NU
+from myodex_warp.bench.run import device_sync, machine_info, profile_kernels, timed, uniform_actions
 from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.training import config as cfg_lib
 from myodex_warp.training.config import UPDATE_PRECISIONS as PRECISIONS
@@ -123,7 +122,8 @@ def _check(args: TrainProfileArgs) -> None:
       raise unknown_value("update precision", precision, PRECISIONS)
 
 
-def _time_update(alg, precision: str, repeats: int, sync: Callable[[], None]) -> list[float]:
+def time_update(alg, precision: str, repeats: int, sync: Callable[[], None]) -> list[float]:
+  """Seconds of each of `repeats` PPO updates of `alg` (on its current storage) in `precision`."""
   with update_precision(alg, precision):
     return [timed(alg.update, 1, sync) for _ in range(repeats)]
 
@@ -160,8 +160,7 @@ def main(args: TrainProfileArgs) -> dict:
     iterations.append({"wall_s": wall, "samples_per_s": n / wall, **{p: spans[p] for p in PHASES}})
     print(f"iteration {k}{' (warm-up)' if k == 0 else ''}: {wall:.2f} s, {n / wall:,.0f} samples/s", flush=True)
   usage = env.physics.overflow()
-  timed = iterations[1:]
-  mean = {key: float(np.mean([it[key] for it in timed])) for key in ("wall_s", *PHASES)}
+  mean = {key: float(np.mean([it[key] for it in iterations[1:]])) for key in ("wall_s", *PHASES)}
   result = {
     "machine": machine_info(device),
     "args": asdict(args),
@@ -181,8 +180,7 @@ def main(args: TrainProfileArgs) -> dict:
   total = cfg_lib.total_iterations(cfg)
   result["budget_samples"] = total * n
   result["estimated_budget_s"] = startup_s + iterations[0]["wall_s"] + (total - 1) * mean["wall_s"]
-  generator = torch.Generator(device=device).manual_seed(0)
-  actions = torch.rand(args.random_steps + args.kernel_profile_steps, env.num_envs, NU, device=device, generator=generator) * 2 - 1
+  actions = uniform_actions(args.random_steps + args.kernel_profile_steps, env.num_envs, device)
   if args.random_steps > 0:
     with torch.inference_mode():
       for a in actions[: args.random_steps]:
@@ -190,7 +188,7 @@ def main(args: TrainProfileArgs) -> dict:
     spans = clock.seconds()
     result["random_env_steps_per_s"] = env.num_envs * args.random_steps / spans["env"]
     result["random_physics_share"] = spans["physics"] / spans["env"]
-  result["update_s"] = {p: _time_update(alg, p, args.update_repeats, sync) for p in args.update_precisions}
+  result["update_s"] = {p: time_update(alg, p, args.update_repeats, sync) for p in args.update_precisions}
   if args.kernel_profile_steps > 0:
     path = Path(args.out).with_name(f"{Path(args.out).stem}_kernels.txt")
     with torch.inference_mode():
