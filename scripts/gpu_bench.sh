@@ -6,6 +6,12 @@
 # Phases, run in the order given:
 #   check   the CUDA test of host synchronisation in a step (CHECK_TESTS adds more, e.g.
 #           tests/test_mujoco_backend.py::test_backends_agree for MuJoCo Warp on CUDA against MuJoCo C)
+#   warm    compiles MuJoCo Warp's kernels for each WARM entry CCD_ITERATIONS:CCD_BLOCK_DIM (default the gpu
+#           preset's 16:64), all at once in parallel processes on a tiny batch, so that later phases of other
+#           settings load them instead of compiling one setting after another
+#   ccdblock the gpu preset's physics at CCD_BLOCK_ENVS worlds (default 32768, episode resets, env and raw
+#           physics) under each convex-collision block dimension of CCD_BLOCK_DIMS (default 64 32 128 64: the
+#           default first and last, to see the drift of the machine between runs)
 #   sweep   pretrain14 at 8192 worlds, env and raw physics: interleaved or grouped worlds, ccd_iterations 35 or CCD
 #   table   the performance table: 1024-16384 worlds, pretrain14 and airplane-fly1, training, rollout baseline
 #   train   the gpu preset on pretrain14 for TRAIN_SAMPLES samples (default 25.6 M) at TRAIN_ENVS worlds, then
@@ -36,6 +42,24 @@ for phase in "$@"; do
     check)
       python -m pytest -q -x -p no:cacheprovider tests/test_cuda.py ${CHECK_TESTS:-} -s \
         2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
+    warm)
+      # Warp's kernel cache takes concurrent writers (each build lands by an atomic rename).
+      for v in ${WARM:-16:64}; do
+        name=warm_${v/:/_}
+        $B --sizes 64 --task-sets pretrain14 --steps 1 --warmup 1 --no-rollout-baseline --world-order grouped \
+          --ccd-iterations "${v%%:*}" --ccd-block-dim "${v#*:}" --out "$res/$name.json" > "$res/$name.log" 2>&1 &
+      done
+      wait
+      tail -n 2 "$res"/warm_*.log | grep -v "^Module" | tee -a "$res/log.txt" ;;
+    ccdblock)
+      k=0
+      for bd in ${CCD_BLOCK_DIMS:-64 32 128 64}; do
+        k=$((k + 1))
+        log "ccdblock $bd"
+        $B --sizes "${CCD_BLOCK_ENVS:-32768}" --task-sets pretrain14 --steps 10 --repeats 2 --no-rollout-baseline \
+          --episode-resets --world-order grouped --ccd-iterations "$CCD" --nconmax 64 --njmax 480 --ccd-block-dim "$bd" \
+          --out "$res/ccdblock_${k}_$bd.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt"
+      done ;;
     sweep)
       for setting in "base:" "grouped:--world-order grouped" "ccd$CCD:--ccd-iterations $CCD" \
         "grouped_ccd$CCD:--world-order grouped --ccd-iterations $CCD"; do
@@ -71,7 +95,7 @@ for phase in "$@"; do
     ppo)
       python scripts/ppo_update_bench.py ${PPO_ENVS:-8192 16384 32768 65536} --out "$res/ppo_update.json" 2>&1 \
         | grep -v "^ \|^Actor\|^Critic\|^)" | tee -a "$res/log.txt" ;;
-    *) log "unknown phase $phase; accepted: check sweep table train parity profile bench ppo" ;;
+    *) log "unknown phase $phase; accepted: check warm ccdblock sweep table train parity profile bench ppo" ;;
   esac
   pack
 done

@@ -295,6 +295,21 @@ def test_buffers_sized_from_the_measured_maxima_do_not_overflow():
   assert not _wineglass_physics(sized)[0].overflow().overflowed
 
 
+def test_ccd_block_dim_reaches_mujoco_warp_and_leaves_the_physics_alone():
+  default, _ = _wineglass_physics(PhysicsCfg(backend="warp"))
+  wide, _ = _wineglass_physics(PhysicsCfg(backend="warp", ccd_block_dim=128))
+  assert default.m.block_dim.convex_ccd == 64 and wide.m.block_dim.convex_ccd == 128
+  # Warp runs CPU kernels one thread at a time whatever the block, so the step is the same to the last bit.
+  assert default.overflow().ncon_max == wide.overflow().ncon_max > 0
+  assert torch.equal(default.qpos, wide.qpos) and torch.equal(default.qvel, wide.qvel)
+
+
+@pytest.mark.parametrize("block_dim", [0, 48, 512])
+def test_unknown_ccd_block_dim_names_the_accepted_ones(block_dim):
+  with pytest.raises(MyoDexError, match=rf"ccd_block_dim is {block_dim}; accepted: 32, 64, .*, 256, or None"):
+    _wineglass_physics(PhysicsCfg(backend="warp", ccd_block_dim=block_dim))
+
+
 # Determinism on the CPU ---------------------------------------------------------------------------------------
 
 

@@ -36,7 +36,7 @@ from myodex_warp.envs.config import EnvCfg
 from myodex_warp.envs.myodex_env import NU, MyoDexEnv, actions_to_ctrl
 from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp.terminations import TerminationCfg
-from myodex_warp.sim.physics import PhysicsCfg, check_device
+from myodex_warp.sim.physics import PhysicsCfg, check_ccd_block_dim, check_device
 
 
 @dataclass
@@ -72,6 +72,8 @@ class BenchArgs:
   njmax: int = 600
   ccd_iterations: int | None = None
   """Override of the models' `opt.ccd_iterations` (35) for env, raw, training and rollout alike."""
+  ccd_block_dim: int | None = None
+  """Threads per block of MuJoCo Warp's convex-collision kernels for env, raw and training (None: its 64)."""
   world_order: str = "interleaved"
   """The env's `world_order` (interleaved or grouped), for env, raw and training."""
 
@@ -101,7 +103,9 @@ def uniform_actions(nstep: int, nworld: int, device: str = "cpu") -> torch.Tenso
 
 
 def _physics_cfg(backend: str, args: BenchArgs) -> PhysicsCfg:
-  return PhysicsCfg(backend=backend, nconmax=args.nconmax, njmax=args.njmax, ccd_iterations=args.ccd_iterations)
+  return PhysicsCfg(
+    backend=backend, nconmax=args.nconmax, njmax=args.njmax, ccd_iterations=args.ccd_iterations, ccd_block_dim=args.ccd_block_dim
+  )
 
 
 class EnvTimer:
@@ -325,6 +329,7 @@ def main(args: BenchArgs) -> dict:
     raise MyoDexError(f"--steps must be at least 1, got {args.steps}")
   if args.repeats < 1:
     raise MyoDexError(f"--repeats must be at least 1, got {args.repeats}")
+  check_ccd_block_dim(args.ccd_block_dim)
   rows = []
   for tasks in args.task_sets:
     for n in sizes:

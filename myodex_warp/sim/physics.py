@@ -59,10 +59,28 @@ class PhysicsCfg:
   """Slots of the convex-collision buffer for all worlds; None lets MuJoCo Warp choose."""
   ccd_iterations: int | None = None
   """Override of the model's `opt.ccd_iterations` (35); it changes physics, so check parity first."""
+  ccd_block_dim: int | None = None
+  """Threads per block of MuJoCo Warp's convex-collision kernels (MuJoCo Warp's `block_dim.convex_ccd`, 64
+  when None): a multiple of 32 from 32 to 256. It changes only how the GPU schedules GJK/EPA, not physics."""
   graph: bool = True
   """Capture the control step in a CUDA graph (CUDA only)."""
   nthread: int | None = None
   """Threads of the MuJoCo C backend; None uses every CPU core."""
+
+
+CCD_BLOCK_DIMS = (32, 64, 96, 128, 160, 192, 224, 256)
+
+
+def check_ccd_block_dim(block_dim: int | None) -> int | None:
+  """Checks `PhysicsCfg.ccd_block_dim`: None, or a multiple of 32 (a warp) that MuJoCo Warp's launch bounds allow.
+
+  The convex-collision kernels ask for at least 8 resident blocks per multiprocessor, and a multiprocessor
+  holds 2048 threads, so a block of more than 256 threads cannot launch.
+  """
+  if block_dim is not None and block_dim not in CCD_BLOCK_DIMS:
+    accepted = ", ".join(map(str, CCD_BLOCK_DIMS))
+    raise MyoDexError(f"ccd_block_dim is {block_dim}; accepted: {accepted}, or None for MuJoCo Warp's 64")
+  return block_dim
 
 
 def resolve_backend(backend: str, device: str) -> str:
@@ -119,6 +137,7 @@ class WarpPhysics:
     self.cfg = cfg
     self.device = device
     self.nworld = mixed.nworld
+    check_ccd_block_dim(cfg.ccd_block_dim)
     if cfg.ccd_iterations is not None:
       # A copy keeps the caller's mixed model unchanged, as MujocoPhysics keeps its reference scenes.
       mixed = dataclasses.replace(mixed, model=copy.copy(mixed.model))
@@ -129,6 +148,8 @@ class WarpPhysics:
     self._wp_device = wp.get_device(device)
     with wp.ScopedDevice(self._wp_device):
       self.m = put_mixed(mixed, self._wp_device)
+      if cfg.ccd_block_dim is not None:
+        self.m.block_dim.convex_ccd = cfg.ccd_block_dim
       self.d = mjw.make_data(mixed.model, nworld=self.nworld, nconmax=cfg.nconmax, njmax=cfg.njmax, naccdmax=cfg.naccdmax)
     view = wp.to_torch
     self.qpos = view(self.d.qpos)
