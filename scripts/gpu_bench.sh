@@ -18,7 +18,8 @@
 #           the physics parity check of the trained policy (baseline against --physics.ccd-iterations CCD)
 #   parity  the physics parity check of the checkpoint PARITY_CKPT
 #   profile where the gpu preset's PPO iterations spend their time at PROFILE_ENVS worlds (default 32768;
-#           PROFILE_ARGS adds flags of `myodex profile-train`, e.g. --kernel-profile-steps 5)
+#           PROFILE_ARGS adds flags of `myodex profile-train`, e.g. --kernel-profile-steps 5; PROFILE_NAME
+#           suffixes the JSON file's name)
 #   bench   one `myodex bench` run with BENCH_ARGS, written to bench_BENCH_NAME.json
 #   ppo     the PPO machinery alone on synthetic rollouts (scripts/ppo_update_bench.py at PPO_ENVS worlds); it
 #           compiles nothing, so it can run first
@@ -89,7 +90,7 @@ for phase in "$@"; do
     profile)
       envs=${PROFILE_ENVS:-32768}
       python -m myodex_warp profile-train --train.env.num-envs "$envs" ${PROFILE_ARGS:-} \
-        --out "$res/profile_$envs.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
+        --out "$res/profile_$envs${PROFILE_NAME:+_$PROFILE_NAME}.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
     bench)
       $B ${BENCH_ARGS:?set BENCH_ARGS} --out "$res/bench_${BENCH_NAME:-run}.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
     ppo)

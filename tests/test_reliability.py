@@ -260,7 +260,7 @@ def test_training_carries_on_when_a_world_blows_up(tmp_path, monkeypatch):
 def test_training_reports_overflowing_buffers(tmp_path):
   cfg = tiny_cfg(tmp_path, "overflow", 1)
   cfg.env.physics = PhysicsCfg(backend="warp", nconmax=2, njmax=10)
-  with pytest.warns(UserWarning, match=r"buffers overflowed .*--physics.nconmax \(now 2 per world\)"):
+  with pytest.warns(UserWarning, match=r"buffers overflowed .* physics.nconmax \(now 2 per world\).*--env.physics.nconmax"):
     runner_lib.train(cfg)
 
 
@@ -278,7 +278,7 @@ def test_tiny_contact_buffers_are_reported():
   with pytest.warns(UserWarning, match="buffers overflowed"):
     overflow = physics.overflow()
   assert overflow.overflowed
-  assert any("--physics.nconmax (now 2 per world)" in m and "--physics.njmax (now 10)" in m for m in overflow.messages)
+  assert any("physics.nconmax (now 2 per world)" in m and "physics.njmax (now 10)" in m for m in overflow.messages)
 
 
 def test_buffers_sized_from_the_measured_maxima_do_not_overflow():

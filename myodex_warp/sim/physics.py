@@ -64,6 +64,9 @@ class PhysicsCfg:
   when None): a multiple of 32 from 32 to 256. It changes only how the GPU schedules GJK/EPA, not physics."""
   graph: bool = True
   """Capture the control step in a CUDA graph (CUDA only)."""
+  compile_workers: int | None = None
+  """Threads that compile MuJoCo Warp's kernels side by side before the first step (None: one per CPU core;
+  1 compiles them one after another at their first launch, as Warp does by itself)."""
   nthread: int | None = None
   """Threads of the MuJoCo C backend; None uses every CPU core."""
 
@@ -138,6 +141,8 @@ class WarpPhysics:
     self.device = device
     self.nworld = mixed.nworld
     check_ccd_block_dim(cfg.ccd_block_dim)
+    if cfg.compile_workers is not None and cfg.compile_workers < 1:
+      raise MyoDexError(f"compile_workers is {cfg.compile_workers}; give at least 1, or None for one per CPU core")
     if cfg.ccd_iterations is not None:
       # A copy keeps the caller's mixed model unchanged, as MujocoPhysics keeps its reference scenes.
       mixed = dataclasses.replace(mixed, model=copy.copy(mixed.model))
@@ -151,6 +156,11 @@ class WarpPhysics:
       if cfg.ccd_block_dim is not None:
         self.m.block_dim.convex_ccd = cfg.ccd_block_dim
       self.d = mjw.make_data(mixed.model, nworld=self.nworld, nconmax=cfg.nconmax, njmax=cfg.njmax, naccdmax=cfg.naccdmax)
+      if cfg.compile_workers != 1:
+        from myodex_warp.sim.compile import compile_kernels
+
+        # Traced on the fresh data, before any state is written (see sim/compile.py).
+        compile_kernels(self._substep, cfg.compile_workers)
     view = wp.to_torch
     self.qpos = view(self.d.qpos)
     self.qvel = view(self.d.qvel)
@@ -166,6 +176,11 @@ class WarpPhysics:
     self._nefc = view(self.d.nefc)
     self._graph = None
     self._use_graph = cfg.graph and self._wp_device.is_cuda
+
+  def _substep(self) -> None:
+    """One physics step and the kinematics: every kernel a control step launches."""
+    self._mjw.step(self.m, self.d)
+    self._mjw.kinematics(self.m, self.d)
 
   def _substeps(self) -> None:
     for _ in range(self.cfg.nsubstep):
@@ -224,8 +239,9 @@ class WarpPhysics:
       out.overflowed = True
       names = [f.name for f in OverflowType if f.value and f.value != OverflowType.ALL and flags & f.value]
       out.messages.append(
-        f"MuJoCo Warp buffers overflowed ({', '.join(names)}): results are wrong; raise --physics.nconmax "
-        f"(now {self.cfg.nconmax} per world), --physics.njmax (now {self.cfg.njmax}) or --physics.naccdmax"
+        f"MuJoCo Warp buffers overflowed ({', '.join(names)}): results are wrong; raise physics.nconmax "
+        f"(now {self.cfg.nconmax} per world), physics.njmax (now {self.cfg.njmax}) or physics.naccdmax "
+        "(on the training scripts --env.physics.nconmax and so on)"
       )
       warnings.warn(out.messages[0], stacklevel=2)
     return out
