@@ -10,8 +10,8 @@
 #           preset's 16:64), all at once in parallel processes on a tiny batch, so that later phases of other
 #           settings load them instead of compiling one setting after another
 #   ccdblock the gpu preset's physics at CCD_BLOCK_ENVS worlds (default 32768, episode resets, env and raw
-#           physics) under each convex-collision block dimension of CCD_BLOCK_DIMS (default 64 32 128 64: the
-#           default first and last, to see the drift of the machine between runs)
+#           physics) under each convex-collision block dimension of CCD_BLOCK_DIMS (default 64 128 64: the
+#           default first and last, to see the drift of the machine between runs; 32 was 8 % slower)
 #   sweep   pretrain14 at 8192 worlds, env and raw physics: interleaved or grouped worlds, ccd_iterations 35 or CCD
 #   table   the performance table: 1024-16384 worlds, pretrain14 and airplane-fly1, training, rollout baseline
 #   train   the gpu preset on pretrain14 for TRAIN_SAMPLES samples (default 25.6 M) at TRAIN_ENVS worlds, then
@@ -54,7 +54,7 @@ for phase in "$@"; do
       tail -n 2 "$res"/warm_*.log | grep -v "^Module" | tee -a "$res/log.txt" ;;
     ccdblock)
       k=0
-      for bd in ${CCD_BLOCK_DIMS:-64 32 128 64}; do
+      for bd in ${CCD_BLOCK_DIMS:-64 128 64}; do
         k=$((k + 1))
         log "ccdblock $bd"
         $B --sizes "${CCD_BLOCK_ENVS:-32768}" --task-sets pretrain14 --steps 10 --repeats 2 --no-rollout-baseline \

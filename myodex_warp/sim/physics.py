@@ -61,7 +61,8 @@ class PhysicsCfg:
   """Override of the model's `opt.ccd_iterations` (35); it changes physics, so check parity first."""
   ccd_block_dim: int | None = None
   """Threads per block of MuJoCo Warp's convex-collision kernels (MuJoCo Warp's `block_dim.convex_ccd`, 64
-  when None): a multiple of 32 from 32 to 256. It changes only how the GPU schedules GJK/EPA, not physics."""
+  when None): a multiple of 32 from 32 to 256. It changes only how the GPU schedules GJK/EPA, not physics; 32
+  ran 8 % slower than 64 on an H100 (docs/performance.md)."""
   graph: bool = True
   """Capture the control step in a CUDA graph (CUDA only)."""
   compile_workers: int | None = None
