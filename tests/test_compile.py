@@ -44,7 +44,7 @@ def test_trace_records_exactly_the_variants_a_step_loads():
   physics, _ = _physics(compile_workers=1)
   traced = {}
   with compile_lib._recorded_launches(traced):
-    physics._substep()
+    physics._substeps()
   # The model has no equality constraints, flexes or sensors: their empty launches load nothing, so the trace
   # must not list them either.
   assert len(traced) > 40

@@ -75,7 +75,7 @@ class PhysicsCfg:
 CCD_BLOCK_DIMS = (32, 64, 96, 128, 160, 192, 224, 256)
 
 
-def check_ccd_block_dim(block_dim: int | None) -> int | None:
+def check_ccd_block_dim(block_dim: int | None) -> None:
   """Checks `PhysicsCfg.ccd_block_dim`: None, or a multiple of 32 (a warp) that MuJoCo Warp's launch bounds allow.
 
   The convex-collision kernels ask for at least 8 resident blocks per multiprocessor, and a multiprocessor
@@ -84,7 +84,6 @@ def check_ccd_block_dim(block_dim: int | None) -> int | None:
   if block_dim is not None and block_dim not in CCD_BLOCK_DIMS:
     accepted = ", ".join(map(str, CCD_BLOCK_DIMS))
     raise MyoDexError(f"ccd_block_dim is {block_dim}; accepted: {accepted}, or None for MuJoCo Warp's 64")
-  return block_dim
 
 
 def resolve_backend(backend: str, device: str) -> str:
@@ -160,8 +159,8 @@ class WarpPhysics:
       if cfg.compile_workers != 1:
         from myodex_warp.sim.compile import compile_kernels
 
-        # Traced on the fresh data, before any state is written (see sim/compile.py).
-        compile_kernels(self._substep, cfg.compile_workers)
+        # The control step traced on the fresh data, before any state is written (see sim/compile.py).
+        compile_kernels(self._substeps, cfg.compile_workers)
     view = wp.to_torch
     self.qpos = view(self.d.qpos)
     self.qvel = view(self.d.qvel)
@@ -177,11 +176,6 @@ class WarpPhysics:
     self._nefc = view(self.d.nefc)
     self._graph = None
     self._use_graph = cfg.graph and self._wp_device.is_cuda
-
-  def _substep(self) -> None:
-    """One physics step and the kinematics: every kernel a control step launches."""
-    self._mjw.step(self.m, self.d)
-    self._mjw.kinematics(self.m, self.d)
 
   def _substeps(self) -> None:
     for _ in range(self.cfg.nsubstep):
