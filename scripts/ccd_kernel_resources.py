@@ -1,13 +1,13 @@
 """Registers and stack of MuJoCo Warp's convex-collision kernels for a CUDA architecture, per block size.
 
-    python scripts/ccd_kernel_resources.py [--arch 90] [--ccd-iterations 16] [--block-dims 32 64 128] [--out F]
+    python scripts/ccd_kernel_resources.py [--arch 90] [--ccd-iterations 16] [--block-dims 32 64 128] [--no-multiccd] [--out F]
 
 It builds the pretraining scene's convex-collision kernels (one per geom pair type, as a step would) with each
 `PhysicsCfg.ccd_block_dim`, compiles them ahead of time with Warp's NVRTC, which needs no GPU, and reads each
 kernel's register count and per-thread stack frame from the cubin's `.nv.info` attributes. The kernels are
 declared with launch bounds of (block_dim, 8 blocks per multiprocessor), so a multiprocessor's 65,536
 registers cap each thread at 65536 / (8 · block_dim): what does not fit spills to the stack, which lives in
-local (global) memory. The table predicts which block sizes are worth timing on a GPU (`gpu_bench.sh ccdblock`).
+local (global) memory. The table predicts which settings are worth timing on a GPU (`gpu_bench.sh physics`).
 """
 
 from __future__ import annotations
@@ -67,6 +67,8 @@ def main() -> None:
   parser.add_argument("--arch", type=int, default=90, help="CUDA architecture (90: H100 and H200)")
   parser.add_argument("--ccd-iterations", type=int, default=16, help="GJK/EPA iterations (the gpu preset's 16)")
   parser.add_argument("--block-dims", type=int, nargs="+", default=[32, 64, 128])
+  parser.add_argument("--multiccd", action=argparse.BooleanOptionalAction, default=True,
+                      help="several contacts per pair (MuJoCo's default); --no-multiccd as PhysicsCfg(multiccd=False)")
   parser.add_argument("--out", default="ccd_kernel_resources.json")
   args = parser.parse_args()
 
@@ -85,7 +87,9 @@ def main() -> None:
     check_ccd_block_dim(block_dim)
   wp.config.quiet = True
   scenes = [load_task(t) for t in registry.resolve("pretrain14")]
-  m = mixed_lib.put_mixed(mixed_lib.build_for_worlds(scenes, np.arange(len(scenes))), wp.get_device("cpu"))
+  mixed = mixed_lib.build_for_worlds(scenes, np.arange(len(scenes)))
+  mixed_lib.set_options(mixed.model, multiccd=args.multiccd)
+  m = mixed_lib.put_mixed(mixed, wp.get_device("cpu"))
   use_multiccd = (m.opt.disableflags & DisableBit.MULTICCD) == 0
   rows = []
   with tempfile.TemporaryDirectory() as tmp:
@@ -112,7 +116,7 @@ def main() -> None:
         r = rows[-1]
         print(f"block {block_dim:>4}  {r['pair']:<20} {npair:>5} pairs  registers {r['registers']:>3} (cap {r['register_cap']:>3})"
               f"  stack {r['frame_bytes']:>5} B/thread  NVRTC {seconds:5.1f} s", flush=True)
-  doc = {"arch": args.arch, "ccd_iterations": args.ccd_iterations, "warp": wp.__version__, "date": time.strftime("%Y-%m-%d"), "rows": rows}
+  doc = {"arch": args.arch, "ccd_iterations": args.ccd_iterations, "multiccd": use_multiccd, "warp": wp.__version__, "date": time.strftime("%Y-%m-%d"), "rows": rows}
   Path(args.out).write_text(json.dumps(doc, indent=1))
   print(f"wrote {args.out}")
 

@@ -6,17 +6,24 @@
 # Phases, run in the order given:
 #   check   the CUDA test of host synchronisation in a step (CHECK_TESTS adds more, e.g.
 #           tests/test_mujoco_backend.py::test_backends_agree for MuJoCo Warp on CUDA against MuJoCo C)
-#   warm    compiles MuJoCo Warp's kernels for each WARM entry CCD_ITERATIONS:CCD_BLOCK_DIM (default the gpu
-#           preset's 16:64), all at once in parallel processes on a tiny batch, so that later phases of other
-#           settings load them instead of compiling one setting after another
-#   ccdblock the gpu preset's physics at CCD_BLOCK_ENVS worlds (default 32768, episode resets, env and raw
-#           physics) under each convex-collision block dimension of CCD_BLOCK_DIMS (default 64 128 64: the
-#           default first and last, to see the drift of the machine between runs; 32 was 8 % slower)
+#   warm    compiles MuJoCo Warp's kernels for each physics setting of VARIANTS, all at once in parallel
+#           processes on a tiny batch, so that later phases load them instead of compiling one setting after
+#           another. VARIANTS is a ';'-separated list of NAME:FLAGS, FLAGS being `myodex bench` physics flags
+#           (default "preset:--ccd-iterations 16", the gpu preset's physics), e.g.
+#           VARIANTS="preset:--ccd-iterations 16;bd128:--ccd-iterations 16 --ccd-block-dim 128;preset:--ccd-iterations 16";
+#           WARM_VARIANTS, when set, replaces VARIANTS here (to compile as well what only a parity check runs,
+#           e.g. "model:" for the model's own physics)
+#   physics the gpu preset's physics (grouped worlds, buffers 64 / 480) at PHYSICS_ENVS worlds (default 32768,
+#           episode resets, env and raw physics) under each setting of VARIANTS in turn; name the baseline
+#           first and last to see the drift of the machine between runs
 #   sweep   pretrain14 at 8192 worlds, env and raw physics: interleaved or grouped worlds, ccd_iterations 35 or CCD
 #   table   the performance table: 1024-16384 worlds, pretrain14 and airplane-fly1, training, rollout baseline
-#   train   the gpu preset on pretrain14 for TRAIN_SAMPLES samples (default 25.6 M) at TRAIN_ENVS worlds, then
-#           the physics parity check of the trained policy (baseline against --physics.ccd-iterations CCD)
-#   parity  the physics parity check of the checkpoint PARITY_CKPT
+#   train   the gpu preset on pretrain14 for TRAIN_SAMPLES samples (default 25.6 M) at TRAIN_ENVS worlds
+#           (TRAIN_ARGS adds flags; TRAIN_TIMEOUT stops it after so many seconds, and a later call with
+#           TRAIN_ARGS="--resume TRAIN_ROOT/prior" continues it, TRAIN_ROOT being a folder of the checkout that
+#           keeps the checkpoints on the machine), then the physics parity check of the trained policy
+#   parity  the physics parity check of the checkpoint PARITY_CKPT: the model's own physics against
+#           PARITY_ARGS (default --ccd-iterations CCD; e.g. "--ccd-iterations 12 --no-multiccd")
 #   profile where the gpu preset's PPO iterations spend their time at PROFILE_ENVS worlds (default 32768;
 #           PROFILE_ARGS adds flags of `myodex profile-train`, e.g. --kernel-profile-steps 5; PROFILE_NAME
 #           suffixes the JSON file's name)
@@ -33,9 +40,16 @@ res=$out/results
 mkdir -p "$res"
 export MYODEX_WARP_CACHE=$PWD/.device-cache PYTHONUNBUFFERED=1 WARP_CACHE_PATH=$PWD/.warp-cache
 CCD=${CCD:-16}
+PARITY_ARGS=${PARITY_ARGS:---ccd-iterations $CCD}
+IFS=';' read -ra variants <<< "${VARIANTS:-preset:--ccd-iterations 16}"
+IFS=';' read -ra warm_variants <<< "${WARM_VARIANTS:-${VARIANTS:-preset:--ccd-iterations 16}}"
 B="python -m myodex_warp bench --device cuda"
 log() { echo "== $(date -u +%H:%M:%S) $*" | tee -a "$res/log.txt"; }
 pack() { tar czf "$out/results.tgz" -C "$res" .; }
+parity() {
+  python -m myodex_warp parity --checkpoint "$1" --device cuda $PARITY_ARGS --episodes "${PARITY_EPISODES:-64}" \
+    --seeds 0 1 2 3 4 5 --out "$res/parity.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt"
+}
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$res/gpu.txt"
 for phase in "$@"; do
   log "phase $phase"
@@ -45,21 +59,22 @@ for phase in "$@"; do
         2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
     warm)
       # Warp's kernel cache takes concurrent writers (each build lands by an atomic rename).
-      for v in ${WARM:-16:64}; do
-        name=warm_${v/:/_}
+      for v in "${warm_variants[@]}"; do
+        name=warm_${v%%:*}
+        [ -e "$res/$name.log" ] && continue
         $B --sizes 64 --task-sets pretrain14 --steps 1 --warmup 1 --no-rollout-baseline --world-order grouped \
-          --ccd-iterations "${v%%:*}" --ccd-block-dim "${v#*:}" --out "$res/$name.json" > "$res/$name.log" 2>&1 &
+          ${v#*:} --out "$res/$name.json" > "$res/$name.log" 2>&1 &
       done
       wait
       tail -n 2 "$res"/warm_*.log | grep -v "^Module" | tee -a "$res/log.txt" ;;
-    ccdblock)
+    physics)
       k=0
-      for bd in ${CCD_BLOCK_DIMS:-64 128 64}; do
+      for v in "${variants[@]}"; do
         k=$((k + 1))
-        log "ccdblock $bd"
-        $B --sizes "${CCD_BLOCK_ENVS:-32768}" --task-sets pretrain14 --steps 10 --repeats 2 --no-rollout-baseline \
-          --episode-resets --world-order grouped --ccd-iterations "$CCD" --nconmax 64 --njmax 480 --ccd-block-dim "$bd" \
-          --out "$res/ccdblock_${k}_$bd.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt"
+        log "physics ${v%%:*}: ${v#*:}"
+        $B --sizes "${PHYSICS_ENVS:-32768}" --task-sets pretrain14 --steps 10 --repeats 2 --no-rollout-baseline \
+          --episode-resets --world-order grouped --nconmax 64 --njmax 480 ${v#*:} \
+          --out "$res/physics_${k}_${v%%:*}.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt"
       done ;;
     sweep)
       for setting in "base:" "grouped:--world-order grouped" "ccd$CCD:--ccd-iterations $CCD" \
@@ -74,19 +89,20 @@ for phase in "$@"; do
         ${TABLE_ARGS:-} --out "$res/table.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
     train)
       samples=${TRAIN_SAMPLES:-25600000}
-      python train/multitask.py --device cuda --preset gpu --env.num-envs "${TRAIN_ENVS:-16384}" \
-        --runner.max-samples "$samples" --runner.log-root "$res/runs" --runner.run-name prior ${TRAIN_ARGS:-} \
-        2>&1 | grep -v "^Module" | tail -n 40 | tee -a "$res/log.txt"
-      ckpt=$res/runs/prior/latest.pt
-      if [ -f "$ckpt" ]; then
-        python -m myodex_warp parity --checkpoint "$ckpt" --device cuda --ccd-iterations "$CCD" \
-          --out "$res/parity.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt"
-      fi
-      # Checkpoints stay behind: only the metrics and the resolved config travel back.
+      root=${TRAIN_ROOT:-$res/runs}
+      start=$(date +%s)
+      timeout "${TRAIN_TIMEOUT:-0}" python train/multitask.py --device cuda --preset gpu --env.num-envs "${TRAIN_ENVS:-16384}" \
+        --runner.max-samples "$samples" --runner.log-root "$root" --runner.run-name prior ${TRAIN_ARGS:-} \
+        2>&1 | grep -v "^Module" | tee -a "$res/train.log" | tail -n 40 | tee -a "$res/log.txt"
+      log "training process: $(($(date +%s) - start)) s of wall-clock"
+      ckpt=$root/prior/latest.pt
+      [ -f "$ckpt" ] && [ -z "${TRAIN_TIMEOUT:-}" ] && parity "$ckpt"
+      # Only the metrics and the resolved config travel back; a TRAIN_ROOT in the checkout keeps the checkpoints
+      # on the machine, for a later call to resume.
+      [ "$root" != "$res/runs" ] && mkdir -p "$res/runs" && cp -r "$root/prior" "$res/runs/"
       find "$res/runs" -name "*.pt" -delete 2>/dev/null ;;
     parity)
-      python -m myodex_warp parity --checkpoint "${PARITY_CKPT:?set PARITY_CKPT}" --device cuda --ccd-iterations "$CCD" \
-        --episodes "${PARITY_EPISODES:-64}" --seeds 0 1 2 3 4 5 --out "$res/parity.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
+      parity "${PARITY_CKPT:?set PARITY_CKPT}" ;;
     profile)
       envs=${PROFILE_ENVS:-32768}
       python -m myodex_warp profile-train --train.env.num-envs "$envs" ${PROFILE_ARGS:-} \
@@ -96,7 +112,7 @@ for phase in "$@"; do
     ppo)
       python scripts/ppo_update_bench.py ${PPO_ENVS:-8192 16384 32768 65536} --out "$res/ppo_update.json" 2>&1 \
         | grep -v "^ \|^Actor\|^Critic\|^)" | tee -a "$res/log.txt" ;;
-    *) log "unknown phase $phase; accepted: check warm ccdblock sweep table train parity profile bench ppo" ;;
+    *) log "unknown phase $phase; accepted: check warm physics sweep table train parity profile bench ppo" ;;
   esac
   pack
 done

@@ -6,7 +6,7 @@ import pytest
 from tiny_runs import TASKS
 
 from myodex_warp import cli
-from myodex_warp.bench.parity import METRICS, ParityArgs, main
+from myodex_warp.bench.parity import METRICS, ParityArgs, default_out, main
 from myodex_warp.errors import MyoDexError
 
 EPISODE_LENGTH = 6
@@ -62,7 +62,8 @@ def test_document_keys(same_setting):
   assert doc["episodes"] == 1 and doc["episode_length"] == EPISODE_LENGTH and doc["seeds"] == list(SEEDS)
   assert set(doc["settings"]) == {"baseline", "candidate"}
   for setting in doc["settings"].values():
-    assert set(setting) == {"ccd_iterations", "seconds", "runs"} and setting["ccd_iterations"] == 35 and setting["seconds"] > 0
+    assert set(setting) == {"ccd_iterations", "multiccd", "seconds", "runs"} and setting["seconds"] > 0
+    assert setting["ccd_iterations"] == 35 and setting["multiccd"] is True
     for run in setting["runs"]:
       assert set(run) == {"seed", "seconds", "tasks", "mean"} and set(run["mean"]) == set(METRICS)
       assert set(run["tasks"]) == set(TASKS)
@@ -74,12 +75,24 @@ def test_document_keys(same_setting):
 
 def test_command_line_compares_the_model_default_with_a_candidate(prior, tmp_path, capsys):
   out = tmp_path / "ccd10.json"
-  argv = ["parity", "--checkpoint", str(prior.checkpoint), "--ccd-iterations", "10", "--episodes", "1", "--seeds", "0", "1"]
-  assert cli.main([*argv, "--episode-length", "3", "--out", str(out)]) == 0
+  argv = ["parity", "--checkpoint", str(prior.checkpoint), "--ccd-iterations", "10", "--no-multiccd", "--episodes", "1"]
+  assert cli.main([*argv, "--seeds", "0", "1", "--episode-length", "3", "--out", str(out)]) == 0
   doc = json.loads(out.read_text())
   assert doc["settings"]["baseline"]["ccd_iterations"] == 35 and doc["settings"]["candidate"]["ccd_iterations"] == 10
+  assert doc["settings"]["baseline"]["multiccd"] is True and doc["settings"]["candidate"]["multiccd"] is False
   assert doc["parity"] == all(doc["metrics"][key]["within_noise"] for key in METRICS)
-  assert "parity:" in capsys.readouterr().out
+  printed = capsys.readouterr().out
+  assert "ccd_iterations 35, several contacts per pair (baseline) against ccd_iterations 10, one contact per pair" in printed
+  assert "parity:" in printed
+
+
+@pytest.mark.parametrize(
+  "change, name",
+  [({"ccd_iterations": 12}, "parity_ccd12.json"), ({"ccd_iterations": 12, "multiccd": False}, "parity_ccd12_nomulticcd.json"),
+   ({"multiccd": False}, "parity_nomulticcd.json"), ({}, "parity_default.json")],
+)  # fmt: skip
+def test_default_out_names_the_candidate(tmp_path, change, name):
+  assert default_out(ParityArgs(checkpoint=str(tmp_path / "latest.pt"), **change)) == tmp_path / name
 
 
 @pytest.mark.parametrize(
@@ -87,7 +100,7 @@ def test_command_line_compares_the_model_default_with_a_candidate(prior, tmp_pat
   [
     ({"seeds": (0,)}, r"seeds \[0\] give no seed-to-seed noise; give at least 2"),
     ({"seeds": (1, 1)}, r"seeds \[1, 1\] repeat a seed"),
-    ({"ccd_iterations": 0}, "ccd_iterations is 0; give at least 1"),
+    ({"ccd_iterations": 0}, r"ccd_iterations is 0; give at least 1, or leave it unset for the model's own \(35\)"),
     ({"baseline_ccd_iterations": -1}, "baseline_ccd_iterations is -1; give at least 1"),
     ({"episodes": 0}, "episodes is 0; run at least 1 episode per task"),
     ({"episode_length": 0}, "episode_length is 0"),

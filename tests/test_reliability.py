@@ -30,7 +30,7 @@ from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.sim import assets, scene
 from myodex_warp.sim import mixed as mixed_lib
-from myodex_warp.sim.physics import PhysicsCfg, WarpPhysics
+from myodex_warp.sim.physics import MujocoPhysics, PhysicsCfg, WarpPhysics, make_physics
 from myodex_warp.tasks import registry
 from myodex_warp.training import runner as runner_lib
 from myodex_warp.training.config import TrainCfg, cpu_preset
@@ -264,10 +264,10 @@ def test_training_reports_overflowing_buffers(tmp_path):
     runner_lib.train(cfg)
 
 
-def _wineglass_physics(cfg: PhysicsCfg) -> tuple[WarpPhysics, scene.TaskScene]:
-  """One Warp-CPU world of wineglass-drink2 after one control step from its pre-grasp, zero controls."""
+def _wineglass_physics(cfg: PhysicsCfg) -> tuple[WarpPhysics | MujocoPhysics, scene.TaskScene]:
+  """One world of wineglass-drink2 after one control step from its pre-grasp, zero controls (`cfg.backend`'s)."""
   task = scene.load_task("wineglass-drink2")
-  physics = WarpPhysics(mixed_lib.build_mixed((task.task.object,), np.zeros(1, dtype=int)), "cpu", cfg)
+  physics = make_physics(mixed_lib.build_mixed((task.task.object,), np.zeros(1, dtype=int)), "cpu", cfg)
   physics.set_state(torch.ones(1, dtype=torch.bool), torch.tensor(task.qpos_init)[None], torch.zeros(1, task.model.nv))
   physics.step()
   return physics, task
@@ -302,6 +302,21 @@ def test_ccd_block_dim_reaches_mujoco_warp_and_leaves_the_physics_alone():
   # Warp runs CPU kernels one thread at a time whatever the block, so the step is the same to the last bit.
   assert default.overflow().ncon_max == wide.overflow().ncon_max > 0
   assert torch.equal(default.qpos, wide.qpos) and torch.equal(default.qvel, wide.qvel)
+
+
+@pytest.mark.parametrize(("multiccd", "ncon"), [(True, 43), (False, 25)])
+def test_multiccd_reaches_both_backends(multiccd, ncon):
+  model = mixed_lib.world_models(mixed_lib.build_mixed(("wineglass",), np.zeros(1, dtype=int)), multiccd=multiccd)[0]
+  assert bool(model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MULTICCD) is not multiccd
+  task = scene.load_task("wineglass-drink2")
+  d = mujoco.MjData(model)
+  d.qpos[:] = task.qpos_init
+  mujoco.mj_step(model, d, nstep=10)
+  # Plain MuJoCo C: the glass's pieces resting on the table give several contacts a pair only with multiccd.
+  assert d.ncon == ncon
+  assert _wineglass_physics(PhysicsCfg(backend="mujoco", multiccd=multiccd))[0].overflow().ncon_max == ncon
+  # MuJoCo Warp in float32 may see a contact at the margin come or go.
+  assert abs(_wineglass_physics(PhysicsCfg(backend="warp", multiccd=multiccd))[0].overflow().ncon_max - ncon) <= 1
 
 
 @pytest.mark.parametrize("block_dim", [0, 48, 512])

@@ -1,6 +1,7 @@
 """`myodex parity`: whether a physics setting that changes the dynamics moves a policy's task metrics.
 
-A setting such as a lower `opt.ccd_iterations` makes the physics faster but not bit-identical, so it is
+A setting such as a lower `opt.ccd_iterations` or one contact per convex pair (`PhysicsCfg.multiccd` off)
+makes the physics faster but not bit-identical, so it is
 accepted only when the task metrics do not move: same policy, same seeds, success within noise. The
 deterministic evaluation of `myodex eval` (the Gaussian's mean from fixed pre-grasps) has no noise to compare
 a difference against, so this check runs the checkpoint's stochastic policy instead. For every seed it calls
@@ -42,13 +43,17 @@ METRICS = ("success", "error", "orientation")
 
 @dataclass
 class ParityArgs:
-  """Compare a checkpoint's stochastic policy under two `opt.ccd_iterations` settings, seed by seed."""
+  """Compare a checkpoint's stochastic policy under two physics settings (`opt.ccd_iterations`, multiccd), seed by seed."""
 
   checkpoint: str
-  ccd_iterations: int
-  """The candidate's `opt.ccd_iterations`."""
+  ccd_iterations: int | None = None
+  """The candidate's `opt.ccd_iterations` (default: the model's own, 35)."""
+  multiccd: bool = True
+  """The candidate's `PhysicsCfg.multiccd`: several contacts per touching convex pair, or one (`--no-multiccd`)."""
   baseline_ccd_iterations: int | None = None
   """The baseline's `opt.ccd_iterations` (default: the model's own, 35)."""
+  baseline_multiccd: bool = True
+  """The baseline's `PhysicsCfg.multiccd`."""
   tasks: tuple[str, ...] = ()
   """Tasks or splits (default: the tasks the checkpoint was trained on)."""
   episodes: int = 10
@@ -59,17 +64,29 @@ class ParityArgs:
   """Control steps per episode (default: the checkpoint's environment's)."""
   device: str = "cpu"
   out: str | None = None
-  """JSON output (default: parity_ccd<ccd_iterations>.json beside the checkpoint)."""
+  """JSON output (default: parity_<candidate>.json beside the checkpoint, e.g. parity_ccd12_nomulticcd.json)."""
+
+
+def physics_overrides(args: ParityArgs) -> dict[str, dict]:
+  """The physics overrides of each setting: `ccd_iterations` (None: the model's own) and `multiccd`."""
+  return {
+    "baseline": {"ccd_iterations": args.baseline_ccd_iterations, "multiccd": args.baseline_multiccd},
+    "candidate": {"ccd_iterations": args.ccd_iterations, "multiccd": args.multiccd},
+  }
+
+
+def default_out(args: ParityArgs) -> Path:
+  """parity_<candidate>.json beside the checkpoint: `ccd<N>` when ccd_iterations is set, `nomulticcd` when off."""
+  parts = ([f"ccd{args.ccd_iterations}"] if args.ccd_iterations is not None else []) + ([] if args.multiccd else ["nomulticcd"])
+  return Path(args.checkpoint).parent / f"parity_{'_'.join(parts) or 'default'}.json"
 
 
 def check_args(args: ParityArgs) -> None:
   """Raises MyoDexError for a setting, seed list or size that the check cannot run with."""
-  if args.ccd_iterations < 1:
-    raise MyoDexError(f"ccd_iterations is {args.ccd_iterations}; give at least 1 (the model's own is 35)")
-  if args.baseline_ccd_iterations is not None and args.baseline_ccd_iterations < 1:
-    raise MyoDexError(
-      f"baseline_ccd_iterations is {args.baseline_ccd_iterations}; give at least 1, or leave it unset for the model's own (35)"
-    )
+  for name in ("ccd_iterations", "baseline_ccd_iterations"):
+    value = getattr(args, name)
+    if value is not None and value < 1:
+      raise MyoDexError(f"{name} is {value}; give at least 1, or leave it unset for the model's own (35)")
   if len(set(args.seeds)) != len(args.seeds):
     raise MyoDexError(f"seeds {list(args.seeds)} repeat a seed; give distinct seeds, e.g. --seeds 0 1 2 3")
   if len(args.seeds) < 2:
@@ -80,13 +97,13 @@ def check_args(args: ParityArgs) -> None:
     raise MyoDexError(f"episode_length is {args.episode_length}; give at least 1 control step, or leave it unset")
 
 
-def make_env(cfg: EnvCfg, ccd_iterations: int | None) -> MyoDexEnv:
-  """An environment of `cfg` with `opt.ccd_iterations` set, its first control step already taken.
+def make_env(cfg: EnvCfg, overrides: dict) -> MyoDexEnv:
+  """An environment of `cfg` with the physics `overrides` of one setting, its first control step already taken.
 
   The first step compiles MuJoCo Warp's kernels and captures the CUDA graph; taking it here keeps that one-off
   cost out of the setting's wall-clock time.
   """
-  env = MyoDexEnv(dataclasses.replace(cfg, physics=dataclasses.replace(cfg.physics, ccd_iterations=ccd_iterations)))
+  env = MyoDexEnv(dataclasses.replace(cfg, physics=dataclasses.replace(cfg.physics, **overrides)))
   env.step(torch.zeros(env.num_envs, NU, device=env.device))
   return env
 
@@ -133,7 +150,7 @@ def parity(args: ParityArgs) -> dict:
   # The environment's observation-noise generator is not reseeded per run, so only a run without noise is
   # fixed by its seed alone; no noise is also the default level of `myodex eval`.
   cfg = dataclasses.replace(cfg, observations=dataclasses.replace(cfg.observations, noise_mm=0.0))
-  requested = {"baseline": args.baseline_ccd_iterations, "candidate": args.ccd_iterations}
+  requested = physics_overrides(args)
   # One environment per setting serves every seed: `run_episodes` resets every world.
   envs = {setting: make_env(cfg, requested[setting]) for setting in SETTINGS}
   actor = load_policy(data, envs["baseline"], str(checkpoint))
@@ -164,7 +181,8 @@ def parity(args: ParityArgs) -> dict:
     "backend": env.backend,
     "settings": {
       setting: {
-        "ccd_iterations": requested[setting] if requested[setting] is not None else model_ccd,
+        "ccd_iterations": requested[setting]["ccd_iterations"] or model_ccd,
+        "multiccd": requested[setting]["multiccd"],
         "seconds": sum(run["seconds"] for run in runs[setting]),
         "runs": runs[setting],
       }
@@ -176,11 +194,17 @@ def parity(args: ParityArgs) -> dict:
   }
 
 
+def describe(setting: dict) -> str:
+  """One setting in words, e.g. `ccd_iterations 12, one contact per pair`."""
+  contacts = "several contacts per pair" if setting["multiccd"] else "one contact per pair"
+  return f"ccd_iterations {setting['ccd_iterations']}, {contacts}"
+
+
 def print_table(doc: dict) -> None:
   settings = doc["settings"]
   print(
-    f"ccd_iterations {settings['baseline']['ccd_iterations']} (baseline) against {settings['candidate']['ccd_iterations']} "
-    f"(candidate): {len(doc['tasks'])} tasks x {doc['episodes']} episodes, seeds {','.join(map(str, doc['seeds']))}, {doc['backend']}"
+    f"{describe(settings['baseline'])} (baseline) against {describe(settings['candidate'])} (candidate): "
+    f"{len(doc['tasks'])} tasks x {doc['episodes']} episodes, seeds {','.join(map(str, doc['seeds']))}, {doc['backend']}"
   )
   print(f"{'metric':<12} {'baseline':>10} {'candidate':>10} {'diff':>10} {'se':>10}  within noise")
   for key, row in doc["metrics"].items():
@@ -194,7 +218,7 @@ def print_table(doc: dict) -> None:
 
 def main(args: ParityArgs) -> dict:
   doc = parity(args)
-  out = Path(args.out) if args.out is not None else Path(args.checkpoint).parent / f"parity_ccd{args.ccd_iterations}.json"
+  out = Path(args.out) if args.out is not None else default_out(args)
   out.parent.mkdir(parents=True, exist_ok=True)
   atomic_write_text(out, json.dumps(doc, indent=2))
   print_table(doc)

@@ -74,6 +74,8 @@ class BenchArgs:
   """Override of the models' `opt.ccd_iterations` (35) for env, raw, training and rollout alike."""
   ccd_block_dim: int | None = None
   """Threads per block of MuJoCo Warp's convex-collision kernels for env, raw and training (None: its 64)."""
+  multiccd: bool = True
+  """Several contacts per touching convex pair (`PhysicsCfg.multiccd`) for env, raw, training and rollout alike."""
   world_order: str = "interleaved"
   """The env's `world_order` (interleaved or grouped), for env, raw and training."""
 
@@ -104,7 +106,12 @@ def uniform_actions(nstep: int, nworld: int, device: str = "cpu") -> torch.Tenso
 
 def _physics_cfg(backend: str, args: BenchArgs) -> PhysicsCfg:
   return PhysicsCfg(
-    backend=backend, nconmax=args.nconmax, njmax=args.njmax, ccd_iterations=args.ccd_iterations, ccd_block_dim=args.ccd_block_dim
+    backend=backend,
+    nconmax=args.nconmax,
+    njmax=args.njmax,
+    ccd_iterations=args.ccd_iterations,
+    ccd_block_dim=args.ccd_block_dim,
+    multiccd=args.multiccd,
   )
 
 
@@ -234,7 +241,7 @@ class RolloutTimer:
     scenes = [load_task(t) for t in registry.resolve(tasks)]
     world_task = assign_worlds(len(scenes), nworld)
     mixed = mixed_lib.build_for_worlds(scenes, world_task)
-    self.models = mixed_lib.world_models(mixed, args.ccd_iterations)
+    self.models = mixed_lib.world_models(mixed, args.ccd_iterations, args.multiccd)
     self.nthread = os.cpu_count() or 1
     self.data = [mujoco.MjData(mixed.model) for _ in range(self.nthread)]
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS

@@ -159,16 +159,25 @@ def build_for_worlds(scenes: Sequence[scene_lib.TaskScene], world_task: np.ndarr
   return build_mixed(objects, world_object, cache)
 
 
-def world_models(mixed: MixedModel, ccd_iterations: int | None = None) -> list[mujoco.MjModel]:
+def set_options(model: mujoco.MjModel, ccd_iterations: int | None = None, multiccd: bool = True) -> None:
+  """Overrides `model.opt` in place: `opt.ccd_iterations` when given, and `mjDSBL_MULTICCD` when `multiccd` is off.
+
+  Callers pass a copy, so that the mixed model's reference scenes stay as MyoSuite defines them.
+  """
+  if ccd_iterations is not None:
+    model.opt.ccd_iterations = ccd_iterations
+  if not multiccd:
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MULTICCD
+
+
+def world_models(mixed: MixedModel, ccd_iterations: int | None = None, multiccd: bool = True) -> list[mujoco.MjModel]:
   """Each world's own single-object MjModel, (nworld,), for MuJoCo C: one copy per object, shared by its worlds.
 
-  The copies keep the mixed model's reference scenes unchanged when `ccd_iterations` overrides the models'
-  `opt.ccd_iterations`.
+  The copies carry the options of `set_options`, and keep the mixed model's reference scenes unchanged.
   """
   models = [copy.copy(single) for single in mixed.singles]
-  if ccd_iterations is not None:
-    for model in models:
-      model.opt.ccd_iterations = ccd_iterations
+  for model in models:
+    set_options(model, ccd_iterations, multiccd)
   return [models[o] for o in mixed.world_object]
 
 

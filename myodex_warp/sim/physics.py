@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from myodex_warp.errors import MyoDexError
-from myodex_warp.sim.mixed import MixedModel, put_mixed, world_models
+from myodex_warp.sim.mixed import MixedModel, put_mixed, set_options, world_models
 
 
 @dataclass
@@ -59,6 +59,11 @@ class PhysicsCfg:
   """Slots of the convex-collision buffer for all worlds; None lets MuJoCo Warp choose."""
   ccd_iterations: int | None = None
   """Override of the model's `opt.ccd_iterations` (35); it changes physics, so check parity first."""
+  multiccd: bool = True
+  """Several contacts per touching convex pair (MuJoCo 4's default, `mjDSBL_MULTICCD` clear): where a capsule's
+  edge or a box's face lies on a mesh's face, the clipped polygon gives up to four contacts. False sets
+  `mjDSBL_MULTICCD`: one contact per pair, as MuJoCo 2.3, the paper's simulator, computed unless its enable
+  flag was raised. It changes physics, so check parity first."""
   ccd_block_dim: int | None = None
   """Threads per block of MuJoCo Warp's convex-collision kernels (MuJoCo Warp's `block_dim.convex_ccd`, 64
   when None): a multiple of 32 from 32 to 256. It changes only how the GPU schedules GJK/EPA, not physics; 32
@@ -143,10 +148,10 @@ class WarpPhysics:
     check_ccd_block_dim(cfg.ccd_block_dim)
     if cfg.compile_workers is not None and cfg.compile_workers < 1:
       raise MyoDexError(f"compile_workers is {cfg.compile_workers}; give at least 1, or None for one per CPU core")
-    if cfg.ccd_iterations is not None:
+    if cfg.ccd_iterations is not None or not cfg.multiccd:
       # A copy keeps the caller's mixed model unchanged, as MujocoPhysics keeps its reference scenes.
       mixed = dataclasses.replace(mixed, model=copy.copy(mixed.model))
-      mixed.model.opt.ccd_iterations = cfg.ccd_iterations
+      set_options(mixed.model, cfg.ccd_iterations, cfg.multiccd)
     self.model_host = mixed.model
     wp.config.quiet = True
     wp.init()
@@ -274,7 +279,7 @@ class MujocoPhysics:
     self.device = device
     self.nworld = mixed.nworld
     self.model_host = mixed.model
-    self._models = world_models(mixed, cfg.ccd_iterations)
+    self._models = world_models(mixed, cfg.ccd_iterations, cfg.multiccd)
     # MuJoCo C resets a world whose qpos, qvel or qacc turns non-finite to qpos0 and steps on, which would hide
     # the blow-up from the env's non-finite check; MuJoCo Warp has no auto-reset, so both backends now keep NaN.
     for model in self._models:
