@@ -62,8 +62,9 @@ class PhysicsCfg:
   multiccd: bool = True
   """Several contacts per touching convex pair (MuJoCo 4's default, `mjDSBL_MULTICCD` clear): where a capsule's
   edge or a box's face lies on a mesh's face, the clipped polygon gives up to four contacts. False sets
-  `mjDSBL_MULTICCD`: one contact per pair, as MuJoCo 2.3, the paper's simulator, computed unless its enable
-  flag was raised. It changes physics, so check parity first."""
+  `mjDSBL_MULTICCD`: one contact per pair, as earlier MuJoCo releases (those of 2023, when the paper was
+  written) computed unless their experimental enable flag `mjENBL_MULTICCD` was raised. It changes physics, so
+  check parity first."""
   ccd_block_dim: int | None = None
   """Threads per block of MuJoCo Warp's convex-collision kernels (MuJoCo Warp's `block_dim.convex_ccd`, 64
   when None): a multiple of 32 from 32 to 256. It changes only how the GPU schedules GJK/EPA, not physics; 32
