@@ -207,8 +207,8 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
   every iteration. On one H100 it trains at about 40 k samples/s at 4096
   worlds, 48 k at 8192 and 53 k at 16384 (`--env.num-envs`), and on one H200 at 57 k at 32768; whether it learns
   as well as the paper preset has not been measured. The budget equals the paper's 51.2 M samples.
-  One contact per convex pair (`--env.physics.no-multiccd`) is 21 % faster again but moves the position error
-  by 0.3-1.0 mm, so it is not the default (docs/performance.md).
+  One contact per convex pair (`--env.physics.no-multiccd`) is 21 % faster again, but the wineglass then rests
+  7-9 mm elsewhere on the table, so it is not the default (docs/performance.md).
   """
   physics = PhysicsCfg(ccd_iterations=16, nconmax=64, njmax=480)
   return TrainCfg(
