@@ -208,13 +208,15 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
   worlds, 48 k at 8192 and 53 k at 16384 (`--env.num-envs`), and on one H200 at 57 k at 32768; whether it learns
   as well as the paper preset has not been measured. The budget equals the paper's 51.2 M samples.
   One contact per convex pair (`--env.physics.no-multiccd`) is 21 % faster again, but the wineglass then rests
-  7-9 mm elsewhere on the table, so it is not the default (docs/performance.md).
+  7-9 mm elsewhere on the table, so it is not the default (docs/performance.md). A checkpoint every 10
+  iterations bounds what a crash loses to about 25 s of training at 4096 worlds and 2 minutes at 32000, whose
+  whole budget is 64 iterations; each checkpoint is 2.5 MB.
   """
   physics = PhysicsCfg(ccd_iterations=16, nconmax=64, njmax=480)
   return TrainCfg(
     env=EnvCfg(tasks=tuple(tasks), num_envs=4096, device="cuda", world_order="grouped", physics=physics),
     ppo=PpoCfg(learning_rate=3e-4, schedule="adaptive", num_mini_batches=4),
-    runner=RunnerCfg(num_steps_per_env=24, max_samples=51_200_000, save_interval=100),
+    runner=RunnerCfg(num_steps_per_env=24, max_samples=51_200_000, save_interval=10),
   )
 
 
