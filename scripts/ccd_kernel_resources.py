@@ -1,6 +1,7 @@
 """Registers and stack of MuJoCo Warp's convex-collision kernels for a CUDA architecture, per block size.
 
-    python scripts/ccd_kernel_resources.py [--arch 90] [--ccd-iterations 16] [--block-dims 32 64 128] [--no-multiccd] [--out F]
+    python scripts/ccd_kernel_resources.py [--arch 90] [--ccd-iterations 16] [--block-dims 32 64 128] [--no-multiccd]
+        [--smem-spilling] [--out F]
 
 It builds the pretraining scene's convex-collision kernels (one per geom pair type, as a step would) with each
 `PhysicsCfg.ccd_block_dim`, compiles them ahead of time with Warp's NVRTC, which needs no GPU, and reads each
@@ -8,6 +9,8 @@ kernel's register count and per-thread stack frame from the cubin's `.nv.info` a
 declared with launch bounds of (block_dim, 8 blocks per multiprocessor), so a multiprocessor's 65,536
 registers cap each thread at 65536 / (8 · block_dim): what does not fit spills to the stack, which lives in
 local (global) memory. The table predicts which settings are worth timing on a GPU (`gpu_bench.sh physics`).
+`--smem-spilling` compiles the kernels with Warp's `enable_cuda_smem_spilling` (CUDA 13: spills go to shared
+memory); a kernel that ptxas refuses is reported with the error instead of its resources.
 """
 
 from __future__ import annotations
@@ -69,6 +72,7 @@ def main() -> None:
   parser.add_argument("--block-dims", type=int, nargs="+", default=[32, 64, 128])
   parser.add_argument("--multiccd", action=argparse.BooleanOptionalAction, default=True,
                       help="several contacts per pair (MuJoCo's default); --no-multiccd as PhysicsCfg(multiccd=False)")
+  parser.add_argument("--smem-spilling", action="store_true", help="compile with Warp's enable_cuda_smem_spilling")
   parser.add_argument("--out", default="ccd_kernel_resources.json")
   args = parser.parse_args()
 
@@ -103,20 +107,29 @@ def main() -> None:
         kernel = collision_convex.ccd_kernel_builder(
           type1.value, type2.value, args.ccd_iterations, args.ccd_iterations, use_multiccd, index, block_dim, int(m.opt.warn_overflow)
         )
+        if args.smem_spilling:
+          # Warp merges a kernel's options into its module's when it generates the source, so this reaches NVRTC.
+          kernel.options["enable_cuda_smem_spilling"] = True
+        row = {"block_dim": block_dim, "pair": f"{type1.name.lower()}-{type2.name.lower()}", "geom_pairs": npair,
+               "register_cap": min(255, 65536 // (8 * block_dim))}
         start = time.perf_counter()
         directory = Path(tmp) / f"{block_dim}_{type1.name}_{type2.name}"
-        wp.compile_aot_module(kernel.module, arch=args.arch, module_dir=directory, use_ptx=False)
+        try:
+          wp.compile_aot_module(kernel.module, arch=args.arch, module_dir=directory, use_ptx=False)
+        except Exception as error:  # noqa: BLE001 - Warp raises a bare Exception; ptxas's message is on the console.
+          rows.append({**row, "error": str(error)})
+          print(f"block {block_dim:>4}  {row['pair']:<20} {npair:>5} pairs  not compiled: {error}", flush=True)
+          continue
         seconds = time.perf_counter() - start
         resources = {}
         for cubin in directory.rglob("*.cubin"):
           resources.update(cubin_resources(cubin))
         (usage,) = [v for name, v in resources.items() if "ccd_kernel" in name]
-        rows.append({"block_dim": block_dim, "pair": f"{type1.name.lower()}-{type2.name.lower()}", "geom_pairs": npair,
-                     "register_cap": min(255, 65536 // (8 * block_dim)), **usage, "nvrtc_s": seconds})
+        rows.append({**row, **usage, "nvrtc_s": seconds})
         r = rows[-1]
         print(f"block {block_dim:>4}  {r['pair']:<20} {npair:>5} pairs  registers {r['registers']:>3} (cap {r['register_cap']:>3})"
               f"  stack {r['frame_bytes']:>5} B/thread  NVRTC {seconds:5.1f} s", flush=True)
-  doc = {"arch": args.arch, "ccd_iterations": args.ccd_iterations, "multiccd": use_multiccd, "warp": wp.__version__, "date": time.strftime("%Y-%m-%d"), "rows": rows}
+  doc = {"arch": args.arch, "ccd_iterations": args.ccd_iterations, "multiccd": use_multiccd, "smem_spilling": args.smem_spilling, "warp": wp.__version__, "date": time.strftime("%Y-%m-%d"), "rows": rows}
   Path(args.out).write_text(json.dumps(doc, indent=1))
   print(f"wrote {args.out}")
 

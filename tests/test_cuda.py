@@ -1,11 +1,14 @@
-"""On a CUDA GPU: a control step of the env and of its rsl-rl adapter never synchronises with the host, and
-the block size of the convex-collision kernels changes how the GPU schedules them, not the physics.
+"""On a CUDA GPU: a control step of the env and of its rsl-rl adapter never synchronises with the host, the
+block size of the convex-collision kernels changes how the GPU schedules them, not the physics, and
+`PhysicsCfg.multiccd` reaches the CUDA collision kernels.
 
 A synchronisation inside a step (a `.item()`, a tensor built from Python data, boolean-mask indexing) stalls
 the CPU until the GPU has finished the physics graph, and the GPU then idles while the CPU launches the rest of
 the step. torch's sync debug mode turns each such call into an error. Skipped without a GPU (CI has none).
 """
 
+import mujoco
+import numpy as np
 import pytest
 import torch
 
@@ -13,7 +16,9 @@ from myodex_warp.bench.run import uniform_actions
 from myodex_warp.envs.config import EnvCfg
 from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 from myodex_warp.envs.rsl_rl import RslRlVecEnv
-from myodex_warp.sim.physics import PhysicsCfg
+from myodex_warp.sim import mixed as mixed_lib
+from myodex_warp.sim.physics import PhysicsCfg, WarpPhysics
+from myodex_warp.sim.scene import load_task
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU")
 
@@ -40,21 +45,56 @@ def test_steps_do_not_synchronise_with_the_host():
   assert torch.isfinite(env.obs["policy"]).all()
 
 
-def _grasp_steps(ccd_block_dim: int | None) -> tuple[torch.Tensor, int]:
-  """qpos (256, nq) after three control steps of the gpu preset's physics from the pre-grasp, and the contacts."""
-  physics = PhysicsCfg(ccd_iterations=16, ccd_block_dim=ccd_block_dim)
-  env = MyoDexEnv(EnvCfg(tasks=("pretrain14",), num_envs=256, device="cuda", world_order="grouped", physics=physics))
-  for a in uniform_actions(3, env.num_envs, "cuda"):
-    env.step(a)
-  return env.physics.qpos.clone(), env.physics.overflow().ncon_max
+def _sorted_contacts(physics: WarpPhysics) -> tuple[np.ndarray, np.ndarray]:
+  """The contacts of the current qpos, sorted: (worldid, geom1, geom2) rows (ncon, 3), (dist, pos) rows (ncon, 4)."""
+  import mujoco_warp
+
+  physics.forward()
+  mujoco_warp.collision(physics.m, physics.d)
+  n = int(physics.d.nacon.numpy()[0])
+  contact = physics.d.contact
+  ids = np.column_stack([contact.worldid.numpy()[:n], contact.geom.numpy()[:n]])
+  values = np.column_stack([contact.dist.numpy()[:n], contact.pos.numpy()[:n]])
+  order = np.lexsort((*values.T[::-1], *ids.T[::-1]))
+  return ids[order], values[order]
 
 
 def test_ccd_block_dim_leaves_the_physics_alone():
-  qpos, ncon = _grasp_steps(None)
-  assert ncon > 256, "the pre-grasp should put the hand in contact with the objects"
+  # A state deep in contact: three control steps of the gpu preset's physics from the pre-grasp.
+  cfg = EnvCfg(tasks=("pretrain14",), num_envs=256, device="cuda", world_order="grouped", physics=PhysicsCfg(ccd_iterations=16))
+  env = MyoDexEnv(cfg)
+  for a in uniform_actions(3, env.num_envs, "cuda"):
+    env.step(a)
+  ids, values = _sorted_contacts(env.physics)
+  assert len(ids) > env.num_envs, "the hands should touch the objects"
+  everywhere = torch.ones(env.num_envs, dtype=torch.bool, device="cuda")
   for block_dim in (32, 128):
-    other, other_ncon = _grasp_steps(block_dim)
-    # Contacts land in the buffer in whatever order the threads finish, so the solver sums them in another
-    # order: float32 round-off, far below the millimetres a missed or extra contact would move a world.
-    assert abs(other_ncon - ncon) <= 0.01 * ncon, (block_dim, other_ncon, ncon)
-    assert (other - qpos).abs().max().item() < 1e-3, block_dim
+    physics = WarpPhysics(env.mixed, "cuda", PhysicsCfg(ccd_iterations=16, ccd_block_dim=block_dim))
+    physics.set_state(everywhere, env.physics.qpos, env.physics.qvel)
+    # The same state gives the same contacts: only the order in which the threads write them differs. (Over
+    # steps that order changes the solver's sums in float32, and the wineglass amplifies such round-off to
+    # centimetres within three control steps, so trajectories are not the check.)
+    other_ids, other_values = _sorted_contacts(physics)
+    np.testing.assert_array_equal(other_ids, ids, err_msg=f"block_dim {block_dim}")
+    np.testing.assert_allclose(other_values, values, rtol=0, atol=1e-6, err_msg=f"block_dim {block_dim}")
+
+
+@pytest.mark.parametrize("multiccd", [True, False])
+def test_multiccd_reaches_the_cuda_kernels(multiccd):
+  # MuJoCo C, then 16 identical worlds on the GPU: one control step of zero controls from the wineglass's
+  # pre-grasp, whose convex pieces rest on the table (43 contacts with multiccd, 25 without, on the CPU:
+  # tests/test_reliability.py::test_multiccd_reaches_both_backends).
+  nworld = 16
+  mixed = mixed_lib.build_mixed(("wineglass",), np.zeros(nworld, dtype=int))
+  reference = mixed_lib.world_models(mixed, ccd_iterations=16, multiccd=multiccd)[0]
+  task = load_task("wineglass-drink2")
+  d = mujoco.MjData(reference)
+  d.qpos[:] = task.qpos_init
+  mujoco.mj_step(reference, d, nstep=10)
+  physics = WarpPhysics(mixed, "cuda", PhysicsCfg(ccd_iterations=16, multiccd=multiccd))
+  qpos = torch.tensor(task.qpos_init, dtype=torch.float32, device="cuda").expand(nworld, -1)
+  physics.set_state(torch.ones(nworld, dtype=torch.bool, device="cuda"), qpos, torch.zeros_like(qpos))
+  physics.step()
+  # ncon_max counts the contacts of all worlds; float32 may see a contact at the margin come or go per world.
+  assert abs(physics.overflow().ncon_max - nworld * d.ncon) <= nworld, (physics.overflow().ncon_max, d.ncon)
+  assert d.ncon == (43 if multiccd else 25)

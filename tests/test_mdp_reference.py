@@ -378,3 +378,16 @@ def test_episode_metrics_hand_computed():
   assert out["b"]["length"] == 4
   assert math.isfinite(out["b"]["error"]) and math.isfinite(out["b"]["orientation"])
   assert metrics.pop(("a", "b")) == {}
+
+
+@pytest.mark.parametrize(("task", "com_above_mm"), [("airplane-fly1", 27.8), ("wineglass-drink2", 42.1), ("stamp-stamp1", 29.4)])
+def test_resting_object_is_above_its_target_as_in_myosuite(task, com_above_mm):
+  # MyoSuite mounts the object body 35 mm above the slide joints that the reset sets to object_init, and
+  # its task terms compare the COM with the reference: at rest the target is out of reach (docs/training.md).
+  scene = load_task(task)
+  data = mujoco.MjData(scene.model)
+  data.qpos[:] = scene.qpos_init
+  mujoco.mj_forward(scene.model, data)
+  init = np.asarray(scene.reference.object_init)[:3]
+  np.testing.assert_allclose(data.xpos[scene.object_body] - init, [0.0, 0.0, 0.035], atol=1e-9)
+  assert 1000 * (data.xipos[scene.object_body][2] - init[2]) == pytest.approx(com_above_mm, abs=0.05)
