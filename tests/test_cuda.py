@@ -8,6 +8,7 @@ the step. torch's sync debug mode turns each such call into an error. Skipped wi
 """
 
 import mujoco
+import mujoco_warp
 import numpy as np
 import pytest
 import torch
@@ -47,8 +48,6 @@ def test_steps_do_not_synchronise_with_the_host():
 
 def _sorted_contacts(physics: WarpPhysics) -> tuple[np.ndarray, np.ndarray]:
   """The contacts of the current qpos, sorted: (worldid, geom1, geom2) rows (ncon, 3), (dist, pos) rows (ncon, 4)."""
-  import mujoco_warp
-
   physics.forward()
   mujoco_warp.collision(physics.m, physics.d)
   n = int(physics.d.nacon.numpy()[0])
@@ -79,10 +78,10 @@ def test_ccd_block_dim_leaves_the_physics_alone():
     np.testing.assert_allclose(other_values, values, rtol=0, atol=1e-6, err_msg=f"block_dim {block_dim}")
 
 
-@pytest.mark.parametrize("multiccd", [True, False])
-def test_multiccd_reaches_the_cuda_kernels(multiccd):
+@pytest.mark.parametrize(("multiccd", "ncon"), [(True, 43), (False, 25)])
+def test_multiccd_reaches_the_cuda_kernels(multiccd, ncon):
   # MuJoCo C, then 16 identical worlds on the GPU: one control step of zero controls from the wineglass's
-  # pre-grasp, whose convex pieces rest on the table (43 contacts with multiccd, 25 without, on the CPU:
+  # pre-grasp, whose convex pieces rest on the table (the CPU's counts:
   # tests/test_reliability.py::test_multiccd_reaches_both_backends).
   nworld = 16
   mixed = mixed_lib.build_mixed(("wineglass",), np.zeros(nworld, dtype=int))
@@ -91,10 +90,12 @@ def test_multiccd_reaches_the_cuda_kernels(multiccd):
   d = mujoco.MjData(reference)
   d.qpos[:] = task.qpos_init
   mujoco.mj_step(reference, d, nstep=10)
+  assert d.ncon == ncon
   physics = WarpPhysics(mixed, "cuda", PhysicsCfg(ccd_iterations=16, multiccd=multiccd))
   qpos = torch.tensor(task.qpos_init, dtype=torch.float32, device="cuda").expand(nworld, -1)
   physics.set_state(torch.ones(nworld, dtype=torch.bool, device="cuda"), qpos, torch.zeros_like(qpos))
   physics.step()
-  # ncon_max counts the contacts of all worlds; float32 may see a contact at the margin come or go per world.
-  assert abs(physics.overflow().ncon_max - nworld * d.ncon) <= nworld, (physics.overflow().ncon_max, d.ncon)
-  assert d.ncon == (43 if multiccd else 25)
+  # overflow() reads and clears the counters, so it is read once. ncon_max counts the contacts of all worlds;
+  # float32 may see a contact at the margin come or go per world.
+  total = physics.overflow().ncon_max
+  assert abs(total - nworld * ncon) <= nworld, (total, ncon)
