@@ -1,11 +1,14 @@
 """On a CUDA GPU: a control step of the env and of its rsl-rl adapter never synchronises with the host, the
-block size of the convex-collision kernels changes how the GPU schedules them, not the physics, and
-`PhysicsCfg.multiccd` reaches the CUDA collision kernels.
+block size of the convex-collision kernels changes how the GPU schedules them, not the physics,
+`PhysicsCfg.multiccd` reaches the CUDA collision kernels, and the captured graph skips the kernels whose work
+no step uses and nothing else.
 
 A synchronisation inside a step (a `.item()`, a tensor built from Python data, boolean-mask indexing) stalls
 the CPU until the GPU has finished the physics graph, and the GPU then idles while the CPU launches the rest of
 the step. torch's sync debug mode turns each such call into an error. Skipped without a GPU (CI has none).
 """
+
+import dataclasses
 
 import mujoco
 import mujoco_warp
@@ -99,3 +102,29 @@ def test_multiccd_reaches_the_cuda_kernels(multiccd, ncon):
   # float32 may see a contact at the margin come or go per world.
   total = physics.overflow().ncon_max
   assert abs(total - nworld * ncon) <= nworld, (total, ncon)
+
+
+def test_the_captured_step_skips_the_unused_kernels_alone():
+  # 64 worlds of pretrain14 from their pre-grasps, one physics step each way, the second from the captured graph:
+  # the default's graph skips the unused kernels (the wrap points stay zero) and computes the same state. Float
+  # atomics in the tendon and solver kernels may add in another order on the GPU, so the states agree to
+  # round-off, not to the bit as on the CPU (tests/test_physics_parity.py); tendon lengths and forces are those
+  # of the start state, the velocities one solver step from it. The gpu preset's 16 CCD iterations.
+  physics_cfg = PhysicsCfg(ccd_iterations=16)
+  env = MyoDexEnv(EnvCfg(tasks=("pretrain14",), num_envs=64, device="cuda", physics=physics_cfg))
+  ctrl = env.actions_to_ctrl(uniform_actions(1, env.num_envs, "cuda")[0]).to(env.physics.ctrl.dtype)
+  everywhere = torch.ones(env.num_envs, dtype=torch.bool, device="cuda")
+  states = {}
+  for skip in (True, False):
+    physics = WarpPhysics(env.mixed, "cuda", dataclasses.replace(physics_cfg, nsubstep=1, skip_unused_kernels=skip))
+    # The first step compiles and captures the graph; the second launches it.
+    for _ in range(2):
+      physics.set_state(everywhere, env.physics.qpos, env.physics.qvel)
+      physics.ctrl.copy_(ctrl)
+      physics.step()
+    states[skip] = physics
+  skipped, computed = states[True], states[False]
+  assert skipped._graph is not None and computed._graph is not None and len(skipped.skipped) == 3
+  assert not skipped.d.wrap_xpos.numpy().any() and computed.d.wrap_xpos.numpy().any()
+  for name, tolerance in (("ten_length", 1e-5), ("actuator_force", 1e-3), ("act", 1e-6), ("qpos", 1e-4), ("qvel", 1e-2)):
+    torch.testing.assert_close(getattr(skipped, name), getattr(computed, name), rtol=0, atol=tolerance, msg=name)

@@ -76,6 +76,9 @@ class BenchArgs:
   """Threads per block of MuJoCo Warp's convex-collision kernels for env, raw and training (None: its 64)."""
   multiccd: bool = True
   """Several contacts per touching convex pair (`PhysicsCfg.multiccd`) for env, raw, training and rollout alike."""
+  skip_unused_kernels: bool = True
+  """`PhysicsCfg.skip_unused_kernels` for env, raw and training: `--no-skip-unused-kernels` times MuJoCo Warp's
+  whole step, the work that no step of MyoHand uses included."""
   world_order: str = "interleaved"
   """The env's `world_order` (interleaved or grouped), for env, raw and training."""
 
@@ -112,6 +115,7 @@ def _physics_cfg(backend: str, args: BenchArgs) -> PhysicsCfg:
     ccd_iterations=args.ccd_iterations,
     ccd_block_dim=args.ccd_block_dim,
     multiccd=args.multiccd,
+    skip_unused_kernels=args.skip_unused_kernels,
   )
 
 

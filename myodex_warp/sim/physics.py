@@ -69,6 +69,12 @@ class PhysicsCfg:
   """Threads per block of MuJoCo Warp's convex-collision kernels (MuJoCo Warp's `block_dim.convex_ccd`, 64
   when None): a multiple of 32 from 32 to 256. It changes only how the GPU schedules GJK/EPA, not physics; 32
   ran 8 % slower than 64 on an H100 (docs/performance.md)."""
+  skip_unused_kernels: bool = True
+  """Skip the MuJoCo Warp kernels whose work no step of the model uses (`sim/unused_kernels.py`): the tendon wrap
+  points, which only drawing reads (`d.wrap_xpos`, `wrap_obj`, `ten_wrapadr` and `ten_wrapnum` then stay zero;
+  the USD export draws from MuJoCo C), and the tendon-armature terms of a model without tendon armature. Every
+  other field is the same to the last bit; 4.7 % of a physics step's GPU time at 8192 worlds. False runs MuJoCo
+  Warp's whole step."""
   graph: bool = True
   """Capture the control step in a CUDA graph (CUDA only)."""
   compile_workers: int | None = None
@@ -141,6 +147,8 @@ class WarpPhysics:
     import mujoco_warp as mjw
     import warp as wp
 
+    from myodex_warp.sim import unused_kernels
+
     self._mjw = mjw
     self._wp = wp
     self.cfg = cfg
@@ -161,6 +169,10 @@ class WarpPhysics:
       self.m = put_mixed(mixed, self._wp_device)
       if cfg.ccd_block_dim is not None:
         self.m.block_dim.convex_ccd = cfg.ccd_block_dim
+      # Decided once from the model, so that every step and the captured graph skip the same work.
+      stand_ins = unused_kernels.unused_kernels(self.m) if cfg.skip_unused_kernels else {}
+      self.skipped = tuple(stand_ins)
+      self._skipping = lambda: unused_kernels.skipping(stand_ins)
       self.d = mjw.make_data(mixed.model, nworld=self.nworld, nconmax=cfg.nconmax, njmax=cfg.njmax, naccdmax=cfg.naccdmax)
       if cfg.compile_workers != 1:
         from myodex_warp.sim.compile import compile_kernels
@@ -184,8 +196,9 @@ class WarpPhysics:
     self._use_graph = cfg.graph and self._wp_device.is_cuda
 
   def _substeps(self) -> None:
-    for _ in range(self.cfg.nsubstep):
-      self._mjw.step(self.m, self.d)
+    with self._skipping():
+      for _ in range(self.cfg.nsubstep):
+        self._mjw.step(self.m, self.d)
     # mj_step leaves the kinematics of the state before its last integration; refresh them so that the
     # task terms read the pose of the new qpos, as MyoSuite does after its mj_forward.
     self._mjw.kinematics(self.m, self.d)
