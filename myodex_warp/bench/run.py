@@ -5,7 +5,8 @@ meaningful; absolute numbers name the device they ran on. For each batch size an
 
   env           MyoDexEnv.step control steps/s with random actions, on each requested physics backend
   raw           that backend's physics step alone (10 physics steps per control step; on CUDA the captured
-                graph of mujoco_warp.step) on the env's own model, over the same trajectory
+                graph of mujoco_warp.step, which skips the kernels whose work no step uses as the env's does
+                unless `--no-skip-unused-kernels`) on the env's own model, over the same trajectory
   terms         the env's own work per step (actions to controls, task terms, resets) with the physics
                 call left out, in ms: what separates env from raw
   train         PPO training samples/s, collection and update (`--train-iterations`), with the collection's

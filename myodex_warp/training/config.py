@@ -205,8 +205,10 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
   14 contacts per world and at most 312 constraint rows at 32768 worlds): 64 and 480 per world gave 2 % more
   throughput than 160 and 600; results do not depend on them while nothing overflows, which training checks
   every iteration. On one H100 it trains at about 40 k samples/s at 4096
-  worlds, 48 k at 8192 and 53 k at 16384 (`--env.num-envs`), and on one H200 at 57 k at 32768; whether it learns
-  as well as the paper preset has not been measured. The budget equals the paper's 51.2 M samples.
+  worlds, 48 k at 8192 and 53 k at 16384 (`--env.num-envs`), and on one H200 at 57 k at 32768; skipping the
+  kernels whose work no step uses (`PhysicsCfg.skip_unused_kernels`) later added 2.8 %, 57.8 k on an H100 at
+  32000 worlds × 25 steps. Whether it learns as well as the paper preset has not been measured. The budget
+  equals the paper's 51.2 M samples.
   One contact per convex pair (`--env.physics.no-multiccd`) is 21 % faster again, but the wineglass then rests
   7-9 mm elsewhere on the table, so it is not the default (docs/performance.md). A checkpoint every 10
   iterations bounds what a crash loses to about 25 s of training at 4096 worlds and 2 minutes at 32000, whose
