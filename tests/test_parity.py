@@ -62,8 +62,8 @@ def test_document_keys(same_setting):
   assert doc["episodes"] == 1 and doc["episode_length"] == EPISODE_LENGTH and doc["seeds"] == list(SEEDS)
   assert set(doc["settings"]) == {"baseline", "candidate"}
   for setting in doc["settings"].values():
-    assert set(setting) == {"ccd_iterations", "multiccd", "seconds", "runs"} and setting["seconds"] > 0
-    assert setting["ccd_iterations"] == 35 and setting["multiccd"] is True
+    assert set(setting) == {"ccd_iterations", "multiccd", "multiccd_objects", "seconds", "runs"} and setting["seconds"] > 0
+    assert setting["ccd_iterations"] == 35 and setting["multiccd"] is True and setting["multiccd_objects"] == []
     for run in setting["runs"]:
       assert set(run) == {"seed", "seconds", "tasks", "mean"} and set(run["mean"]) == set(METRICS)
       assert set(run["tasks"]) == set(TASKS)
@@ -76,20 +76,23 @@ def test_document_keys(same_setting):
 def test_command_line_compares_the_model_default_with_a_candidate(prior, tmp_path, capsys):
   out = tmp_path / "ccd10.json"
   argv = ["parity", "--checkpoint", str(prior.checkpoint), "--ccd-iterations", "10", "--no-multiccd", "--episodes", "1"]
+  argv += ["--multiccd-objects", "wineglass"]
   assert cli.main([*argv, "--seeds", "0", "1", "--episode-length", "3", "--out", str(out)]) == 0
   doc = json.loads(out.read_text())
   assert doc["settings"]["baseline"]["ccd_iterations"] == 35 and doc["settings"]["candidate"]["ccd_iterations"] == 10
   assert doc["settings"]["baseline"]["multiccd"] is True and doc["settings"]["candidate"]["multiccd"] is False
+  assert doc["settings"]["baseline"]["multiccd_objects"] == [] and doc["settings"]["candidate"]["multiccd_objects"] == ["wineglass"]
   assert doc["parity"] == all(doc["metrics"][key]["within_noise"] for key in METRICS)
   printed = capsys.readouterr().out
-  assert "ccd_iterations 35, several contacts per pair (baseline) against ccd_iterations 10, one contact per pair" in printed
+  assert "ccd_iterations 35, several contacts per pair (baseline) against ccd_iterations 10, one contact per pair (several for wineglass)" in printed
   assert "parity:" in printed
 
 
 @pytest.mark.parametrize(
   "change, name",
   [({"ccd_iterations": 12}, "parity_ccd12.json"), ({"ccd_iterations": 12, "multiccd": False}, "parity_ccd12_nomulticcd.json"),
-   ({"multiccd": False}, "parity_nomulticcd.json"), ({}, "parity_default.json")],
+   ({"multiccd": False}, "parity_nomulticcd.json"), ({}, "parity_default.json"),
+   ({"multiccd": False, "multiccd_objects": ("wineglass",)}, "parity_nomulticcd_multiccd-wineglass.json")],
 )  # fmt: skip
 def test_default_out_names_the_candidate(tmp_path, change, name):
   assert default_out(ParityArgs(checkpoint=str(tmp_path / "latest.pt"), **change)) == tmp_path / name

@@ -10,6 +10,7 @@ Faults already provoked elsewhere are cited in docs/reliability.md rather than r
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import math
@@ -340,3 +341,89 @@ def test_same_seed_same_rewards_bit_for_bit(backend, steps, tmp_path, monkeypatc
   first, second = _seeded_rewards(backend, steps), _seeded_rewards(backend, steps)
   assert first.shape == (steps, NUM_ENVS) and torch.isfinite(first).all()
   assert torch.equal(first, second)
+
+
+def _two_object_state(mixed) -> tuple[torch.Tensor, torch.Tensor]:
+  """The pre-grasps (nworld, nq) of an airplane-and-wineglass batch and seeded controls (2, nworld, nu)."""
+  qpos_init = {o: torch.tensor(scene.load_task(t).qpos_init) for o, t in (("airplane", "airplane-fly1"), ("wineglass", "wineglass-drink2"))}
+  qpos = torch.stack([qpos_init[mixed.objects[o]] for o in mixed.world_object])
+  ctrl = torch.tensor(np.random.default_rng(0).uniform(0.0, 1.0, (2, mixed.nworld, mixed.model.nu)))
+  return qpos, ctrl
+
+
+def _stepped(physics, qpos: torch.Tensor, ctrl: torch.Tensor):
+  physics.set_state(torch.ones(len(qpos), dtype=torch.bool), qpos, torch.zeros(len(qpos), physics.qvel.shape[1]))
+  for step_ctrl in ctrl:
+    physics.ctrl.copy_(step_ctrl)
+    physics.step()
+  return physics
+
+
+def _contacts_per_world(physics: WarpPhysics, qpos: torch.Tensor) -> np.ndarray:
+  """(nworld,) contacts of each world at qpos (nworld, nq), MuJoCo Warp's collision alone."""
+  import mujoco_warp
+
+  physics.set_state(torch.ones(len(qpos), dtype=torch.bool), qpos, torch.zeros(len(qpos), physics.qvel.shape[1]))
+  mujoco_warp.collision(physics.m, physics.d)
+  n = int(physics.d.nacon.numpy()[0])
+  return np.bincount(physics.d.contact.worldid.numpy()[:n], minlength=physics.nworld)
+
+
+def test_multiccd_objects_step_as_a_group_of_their_own():
+  mixed = mixed_lib.build_mixed(("airplane", "wineglass"), np.array([0, 1, 0, 1, 0]))
+  qpos, ctrl = _two_object_state(mixed)
+  grouped = make_physics(mixed, "cpu", PhysicsCfg(backend="warp", multiccd=False, multiccd_objects=("wineglass",)))
+  one, several = (WarpPhysics(mixed, "cpu", PhysicsCfg(backend="warp", multiccd=m)) for m in (False, True))
+  airplane, wineglass = np.flatnonzero(mixed.world_object == 0), np.flatnonzero(mixed.world_object == 1)
+  assert [g.nworld for g in grouped.groups] == [3, 2]
+  # The pre-grasps' contacts, one a pair or several: airplane 11 or 13, wineglass 26 or 46.
+  counts = {name: _contacts_per_world(p, qpos) for name, p in (("one", one), ("several", several))}
+  np.testing.assert_array_equal(counts["one"], [11, 26, 11, 26, 11])
+  np.testing.assert_array_equal(counts["several"], [13, 46, 13, 46, 13])
+  np.testing.assert_array_equal(_contacts_per_world(grouped.groups[0], qpos[airplane]), counts["one"][airplane])
+  np.testing.assert_array_equal(_contacts_per_world(grouped.groups[1], qpos[wineglass]), counts["several"][wineglass])
+  # Stepped, each world's rows are its group's. MuJoCo Warp's solver iterates a batch until its slowest world
+  # converges, so a world's float32 trajectory also depends on the worlds beside it: only the rows are exact.
+  _stepped(grouped, qpos, ctrl)
+  for name in ("qpos", "qvel", "act", "actuator_force", "xipos", "ximat", "ten_length", "time"):
+    assert torch.equal(getattr(grouped, name)[airplane], getattr(grouped.groups[0], name)), name
+    assert torch.equal(getattr(grouped, name)[wineglass], getattr(grouped.groups[1], name)), name
+  torch.testing.assert_close(grouped.qpos[airplane], _stepped(one, qpos, ctrl).qpos[airplane], rtol=0, atol=2e-2)
+  assert torch.isfinite(grouped.qpos).all() and grouped.overflow().ncon_max > 0
+
+
+def test_one_world_of_an_object_keeps_its_own_geoms_in_a_group():
+  # A group of one world: MuJoCo Warp drops absent meshes only where geom_dataid has more than one row, so
+  # without the second row the airplane's pieces would collide in the wineglass's world.
+  mixed = mixed_lib.build_mixed(("airplane", "wineglass"), np.array([0, 1, 0]))
+  qpos, _ = _two_object_state(mixed)
+  grouped = make_physics(mixed, "cpu", PhysicsCfg(backend="warp", multiccd=False, multiccd_objects=("wineglass",)))
+  assert grouped.groups[1].m.geom_dataid.shape[0] == 2
+  np.testing.assert_array_equal(_contacts_per_world(grouped.groups[1], qpos[1:2]), [46])
+
+
+def test_mujoco_c_sets_multiccd_per_object():
+  mixed = mixed_lib.build_mixed(("airplane", "wineglass"), np.array([0, 1]))
+  models = mixed_lib.world_models(mixed, multiccd=False, multiccd_objects=("wineglass",))
+  off = [bool(m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MULTICCD) for m in models]
+  assert off == [True, False]
+  qpos, ctrl = _two_object_state(mixed)
+  cfg = PhysicsCfg(backend="mujoco", nthread=1, multiccd=False, multiccd_objects=("wineglass",))
+  per_object = _stepped(make_physics(mixed, "cpu", cfg), qpos, ctrl)
+  for multiccd, world in ((False, 0), (True, 1)):
+    reference = _stepped(make_physics(mixed, "cpu", PhysicsCfg(backend="mujoco", nthread=1, multiccd=multiccd)), qpos, ctrl)
+    assert torch.equal(per_object.qpos[world], reference.qpos[world])
+
+
+@pytest.mark.parametrize(
+  ("cfg", "message"),
+  [
+    (PhysicsCfg(multiccd=False, multiccd_objects=("wineglas",)), r"unknown objects \['wineglas'\]; accepted: airplane, .*wineglass"),
+    (PhysicsCfg(multiccd_objects=("wineglass",)), r"multiccd is on, so every object has them; set physics.multiccd to False"),
+  ],
+)
+def test_bad_multiccd_objects_are_named(cfg, message):
+  mixed = mixed_lib.build_mixed(("airplane", "wineglass"), np.array([0, 1]))
+  for backend in ("warp", "mujoco"):
+    with pytest.raises(MyoDexError, match=message):
+      make_physics(mixed, "cpu", dataclasses.replace(cfg, backend=backend))

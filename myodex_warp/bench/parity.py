@@ -50,6 +50,8 @@ class ParityArgs:
   """The candidate's `opt.ccd_iterations` (default: the model's own, 35)."""
   multiccd: bool = True
   """The candidate's `PhysicsCfg.multiccd`: several contacts per touching convex pair, or one (`--no-multiccd`)."""
+  multiccd_objects: tuple[str, ...] = ()
+  """With `--no-multiccd`, the candidate's objects that keep several contacts per pair (`PhysicsCfg.multiccd_objects`)."""
   baseline_ccd_iterations: int | None = None
   """The baseline's `opt.ccd_iterations` (default: the model's own, 35)."""
   baseline_multiccd: bool = True
@@ -71,13 +73,15 @@ def physics_overrides(args: ParityArgs) -> dict[str, dict]:
   """The physics overrides of each setting: `ccd_iterations` (None: the model's own) and `multiccd`."""
   return {
     "baseline": {"ccd_iterations": args.baseline_ccd_iterations, "multiccd": args.baseline_multiccd},
-    "candidate": {"ccd_iterations": args.ccd_iterations, "multiccd": args.multiccd},
+    "candidate": {"ccd_iterations": args.ccd_iterations, "multiccd": args.multiccd, "multiccd_objects": tuple(args.multiccd_objects)},
   }
 
 
 def default_out(args: ParityArgs) -> Path:
-  """parity_<candidate>.json beside the checkpoint: `ccd<N>` when ccd_iterations is set, `nomulticcd` when off."""
+  """parity_<candidate>.json beside the checkpoint: `ccd<N>` when ccd_iterations is set, `nomulticcd` when off,
+  `multiccd-<object>` for each of `multiccd_objects`."""
   parts = ([f"ccd{args.ccd_iterations}"] if args.ccd_iterations is not None else []) + ([] if args.multiccd else ["nomulticcd"])
+  parts += [f"multiccd-{o}" for o in args.multiccd_objects]
   return Path(args.checkpoint).parent / f"parity_{'_'.join(parts) or 'default'}.json"
 
 
@@ -183,6 +187,7 @@ def parity(args: ParityArgs) -> dict:
       setting: {
         "ccd_iterations": requested[setting]["ccd_iterations"] or model_ccd,
         "multiccd": requested[setting]["multiccd"],
+        "multiccd_objects": list(requested[setting].get("multiccd_objects", ())),
         "seconds": sum(run["seconds"] for run in runs[setting]),
         "runs": runs[setting],
       }
@@ -197,6 +202,8 @@ def parity(args: ParityArgs) -> dict:
 def describe(setting: dict) -> str:
   """One setting in words, e.g. `ccd_iterations 12, one contact per pair`."""
   contacts = "several contacts per pair" if setting["multiccd"] else "one contact per pair"
+  if setting.get("multiccd_objects"):
+    contacts += f" (several for {', '.join(setting['multiccd_objects'])})"
   return f"ccd_iterations {setting['ccd_iterations']}, {contacts}"
 
 

@@ -77,6 +77,8 @@ class BenchArgs:
   """Threads per block of MuJoCo Warp's convex-collision kernels for env, raw and training (None: its 64)."""
   multiccd: bool = True
   """Several contacts per touching convex pair (`PhysicsCfg.multiccd`) for env, raw, training and rollout alike."""
+  multiccd_objects: tuple[str, ...] = ()
+  """With `--no-multiccd`, the objects that keep several contacts per pair (`PhysicsCfg.multiccd_objects`)."""
   skip_unused_kernels: bool = True
   """`PhysicsCfg.skip_unused_kernels` for env, raw and training: `--no-skip-unused-kernels` times MuJoCo Warp's
   whole step, the work that no step of MyoHand uses included."""
@@ -116,6 +118,7 @@ def _physics_cfg(backend: str, args: BenchArgs) -> PhysicsCfg:
     ccd_iterations=args.ccd_iterations,
     ccd_block_dim=args.ccd_block_dim,
     multiccd=args.multiccd,
+    multiccd_objects=tuple(args.multiccd_objects),
     skip_unused_kernels=args.skip_unused_kernels,
   )
 
@@ -246,7 +249,7 @@ class RolloutTimer:
     scenes = [load_task(t) for t in registry.resolve(tasks)]
     world_task = assign_worlds(len(scenes), nworld)
     mixed = mixed_lib.build_for_worlds(scenes, world_task)
-    self.models = mixed_lib.world_models(mixed, args.ccd_iterations, args.multiccd)
+    self.models = mixed_lib.world_models(mixed, args.ccd_iterations, args.multiccd, args.multiccd_objects)
     self.nthread = os.cpu_count() or 1
     self.data = [mujoco.MjData(mixed.model) for _ in range(self.nthread)]
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS

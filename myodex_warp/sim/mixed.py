@@ -18,6 +18,7 @@ collision needs only for meshes that a colliding geom uses, so a mesh reachable 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -69,7 +70,8 @@ class MixedModel:
     singles: each object's own compiled scene, the reference the worlds must match.
     object_geoms: per object, the ids in `model` of its geoms (visual mesh first).
     world_object: (nworld,) index into `objects` of the object each world holds.
-    fields: per-world values (nworld, ...) of the batched MuJoCo Warp fields.
+    fields: per-world values (nworld, ...) of the batched MuJoCo Warp fields (two copies of the one row of a
+      `world_subset` of one world).
   """
 
   model: mujoco.MjModel
@@ -170,15 +172,29 @@ def set_options(model: mujoco.MjModel, ccd_iterations: int | None = None, multic
     model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MULTICCD
 
 
-def world_models(mixed: MixedModel, ccd_iterations: int | None = None, multiccd: bool = True) -> list[mujoco.MjModel]:
+def world_models(
+  mixed: MixedModel, ccd_iterations: int | None = None, multiccd: bool = True, multiccd_objects: Sequence[str] = ()
+) -> list[mujoco.MjModel]:
   """Each world's own single-object MjModel, (nworld,), for MuJoCo C: one copy per object, shared by its worlds.
 
-  The copies carry the options of `set_options`, and keep the mixed model's reference scenes unchanged.
+  The copies carry the options of `set_options`; the objects of `multiccd_objects` keep several contacts per
+  convex pair even with `multiccd` off. The mixed model's reference scenes stay unchanged.
   """
   models = [copy.copy(single) for single in mixed.singles]
-  for model in models:
-    set_options(model, ccd_iterations, multiccd)
+  for obj, model in zip(mixed.objects, models):
+    set_options(model, ccd_iterations, multiccd or obj in multiccd_objects)
   return [models[o] for o in mixed.world_object]
+
+
+def world_subset(mixed: MixedModel, worlds: np.ndarray) -> MixedModel:
+  """The mixed model of the worlds `worlds` (k,) of `mixed`, in that order: the same MjModel, their rows of the fields.
+
+  MuJoCo Warp drops a world's absent meshes only when `geom_dataid` has more than one row, so the fields of a
+  single world keep a second copy of its row; MuJoCo Warp reads row `worldid % rows`, which is the first.
+  """
+  worlds = np.asarray(worlds, dtype=np.int64)
+  rows = worlds if worlds.size > 1 else np.repeat(worlds, 2)
+  return dataclasses.replace(mixed, world_object=mixed.world_object[worlds], fields={k: v[rows] for k, v in mixed.fields.items()})
 
 
 def put_mixed(mixed: MixedModel, device=None):
@@ -187,7 +203,7 @@ def put_mixed(mixed: MixedModel, device=None):
   import warp as wp
 
   with wp.ScopedDevice(device):
-    m = mjw.put_model(mixed.model, batch_sizes={f: mixed.nworld for f in mixed.fields})
+    m = mjw.put_model(mixed.model, batch_sizes={f: len(v) for f, v in mixed.fields.items()})
     for field, values in mixed.fields.items():
       current = getattr(m, field)
       setattr(m, field, wp.array(values.astype(_np_dtype(current)), dtype=current.dtype))

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from myodex_warp.errors import MyoDexError
-from myodex_warp.sim.mixed import MixedModel, put_mixed, set_options, world_models
+from myodex_warp.sim.mixed import MixedModel, put_mixed, set_options, world_models, world_subset
 
 
 @dataclass
@@ -65,6 +65,11 @@ class PhysicsCfg:
   `mjDSBL_MULTICCD`: one contact per pair, as earlier MuJoCo releases (those of 2023, when the paper was
   written) computed unless their experimental enable flag `mjENBL_MULTICCD` was raised. It changes physics, so
   check parity first."""
+  multiccd_objects: tuple[str, ...] = ()
+  """With `multiccd` off, the objects whose worlds keep several contacts per pair, e.g. `wineglass`: its flat
+  base rests on the table 7-9 mm elsewhere with one contact per pair (docs/performance.md). MuJoCo Warp sets
+  the contact model for a whole model, so these worlds then step as a model of their own beside the others
+  (`GroupedPhysics`); MuJoCo C sets it per world."""
   ccd_block_dim: int | None = None
   """Threads per block of MuJoCo Warp's convex-collision kernels (MuJoCo Warp's `block_dim.convex_ccd`, 64
   when None): a multiple of 32 from 32 to 256. It changes only how the GPU schedules GJK/EPA, not physics; 32
@@ -85,6 +90,22 @@ class PhysicsCfg:
 
 
 CCD_BLOCK_DIMS = (32, 64, 96, 128, 160, 192, 224, 256)
+
+
+def check_multiccd_objects(cfg: PhysicsCfg) -> None:
+  """Checks `PhysicsCfg.multiccd_objects`: known objects, and only with multiccd off, where they mean something."""
+  from myodex_warp.tasks import registry
+
+  known = registry.objects(registry.all_tasks())
+  unknown = [o for o in cfg.multiccd_objects if o not in known]
+  if unknown:
+    raise MyoDexError(f"multiccd_objects names unknown objects {unknown}; accepted: {', '.join(sorted(known))}")
+  if cfg.multiccd and cfg.multiccd_objects:
+    raise MyoDexError(
+      f"multiccd_objects {list(cfg.multiccd_objects)} keep several contacts per pair while multiccd is off, but "
+      "multiccd is on, so every object has them; set physics.multiccd to False (--env.physics.no-multiccd on the "
+      "training scripts) or leave multiccd_objects empty"
+    )
 
 
 def check_ccd_block_dim(block_dim: int | None) -> None:
@@ -293,7 +314,8 @@ class MujocoPhysics:
     self.device = device
     self.nworld = mixed.nworld
     self.model_host = mixed.model
-    self._models = world_models(mixed, cfg.ccd_iterations, cfg.multiccd)
+    check_multiccd_objects(cfg)
+    self._models = world_models(mixed, cfg.ccd_iterations, cfg.multiccd, cfg.multiccd_objects)
     # MuJoCo C resets a world whose qpos, qvel or qacc turns non-finite to qpos0 and steps on, which would hide
     # the blow-up from the env's non-finite check; MuJoCo Warp has no auto-reset, so both backends now keep NaN.
     for model in self._models:
@@ -430,7 +452,82 @@ class MujocoPhysics:
     return out
 
 
-def make_physics(mixed: MixedModel, device: str, cfg: PhysicsCfg) -> WarpPhysics | MujocoPhysics:
-  """The physics backend that `cfg.backend` selects for `device` (see `resolve_backend`)."""
+class GroupedPhysics:
+  """MuJoCo Warp over worlds that need different model options, one `WarpPhysics` a group, behind one set of
+  tensors (see the module docstring).
+
+  MuJoCo Warp reads options such as `mjDSBL_MULTICCD` once for a whole model, so worlds that need another
+  setting step as a model of their own: the same mixed MjModel, their rows of its per-world fields
+  (`mixed.world_subset`). `step()` hands each group its rows of `ctrl`, steps the groups one after another on
+  the same stream and gathers their state into the tensors; `set_state` and `forward` go to every group. The
+  tensors are copies of the groups' state, not views: write `ctrl` before a step and set the state with
+  `set_state`, as the env does.
+  """
+
+  _FIELDS = ("qpos", "qvel", "act", "ctrl", "actuator_force", "xipos", "ximat", "ten_length", "time")
+
+  def __init__(self, mixed: MixedModel, device: str, groups: list[tuple[np.ndarray, PhysicsCfg]]):
+    self.device = device
+    self.nworld = mixed.nworld
+    self.model_host = mixed.model
+    covered = np.sort(np.concatenate([worlds for worlds, _ in groups]))
+    if not np.array_equal(covered, np.arange(self.nworld)):
+      raise MyoDexError(f"the groups' worlds must be each of the {self.nworld} worlds once")
+    self.groups = [WarpPhysics(world_subset(mixed, worlds), device, cfg) for worlds, cfg in groups]
+    self._index = [torch.as_tensor(worlds, device=self.groups[0].qpos.device) for worlds, _ in groups]
+    for name in self._FIELDS:
+      first = getattr(self.groups[0], name)
+      setattr(self, name, first.new_empty((self.nworld, *first.shape[1:])))
+    self._gather()
+
+  def _gather(self) -> None:
+    for group, index in zip(self.groups, self._index):
+      for name in self._FIELDS:
+        getattr(self, name).index_copy_(0, index, getattr(group, name))
+
+  def step(self) -> None:
+    for group, index in zip(self.groups, self._index):
+      group.ctrl.copy_(self.ctrl.index_select(0, index))
+      group.step()
+    self._gather()
+
+  def set_state(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+    """As `WarpPhysics.set_state`, each group taking its rows of mask (nworld,), qpos and qvel."""
+    for group, index in zip(self.groups, self._index):
+      group.set_state(mask.index_select(0, index), qpos.index_select(0, index), qvel.index_select(0, index))
+    self._gather()
+
+  def forward(self) -> None:
+    for group in self.groups:
+      group.forward()
+    self._gather()
+
+  def overflow(self) -> Overflow:
+    """The groups' reports together: contacts summed over all worlds, the busiest world's rows, every message."""
+    reports = [group.overflow() for group in self.groups]
+    return Overflow(
+      ncon_max=sum(r.ncon_max for r in reports),
+      nefc_max=max(r.nefc_max for r in reports),
+      overflowed=any(r.overflowed for r in reports),
+      messages=[m for r in reports for m in r.messages],
+    )
+
+
+def make_physics(mixed: MixedModel, device: str, cfg: PhysicsCfg) -> WarpPhysics | MujocoPhysics | GroupedPhysics:
+  """The physics backend that `cfg.backend` selects for `device` (see `resolve_backend`).
+
+  On MuJoCo Warp, the worlds of `cfg.multiccd_objects` step as a group of their own when the batch also holds
+  other objects (`GroupedPhysics`).
+  """
   backend = resolve_backend(cfg.backend, device)
-  return (WarpPhysics if backend == "warp" else MujocoPhysics)(mixed, device, cfg)
+  if backend == "mujoco":
+    return MujocoPhysics(mixed, device, cfg)
+  check_multiccd_objects(cfg)
+  keep = np.isin(np.asarray(mixed.objects)[mixed.world_object], cfg.multiccd_objects)
+  if not keep.any():
+    return WarpPhysics(mixed, device, cfg)
+  several = dataclasses.replace(cfg, multiccd=True, multiccd_objects=())
+  if keep.all():
+    return WarpPhysics(mixed, device, several)
+  one = dataclasses.replace(cfg, multiccd_objects=())
+  return GroupedPhysics(mixed, device, [(np.flatnonzero(~keep), one), (np.flatnonzero(keep), several)])
