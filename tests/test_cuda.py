@@ -1,6 +1,6 @@
 """On a CUDA GPU: a control step of the env and of its rsl-rl adapter never synchronises with the host, the
 block size of the convex-collision kernels changes how the GPU schedules them, not the physics,
-`PhysicsCfg.multiccd` reaches the CUDA collision kernels, and the captured graph skips the kernels whose work
+`PhysicsCfg.multiccd` and `multiccd_objects` reach the CUDA collision kernels, and the captured graph skips the kernels whose work
 no step uses and nothing else.
 
 A synchronisation inside a step (a `.item()`, a tensor built from Python data, boolean-mask indexing) stalls
@@ -21,7 +21,7 @@ from myodex_warp.envs.config import EnvCfg
 from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 from myodex_warp.envs.rsl_rl import RslRlVecEnv
 from myodex_warp.sim import mixed as mixed_lib
-from myodex_warp.sim.physics import PhysicsCfg, WarpPhysics
+from myodex_warp.sim.physics import PhysicsCfg, WarpPhysics, make_physics
 from myodex_warp.sim.scene import load_task
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU")
@@ -128,3 +128,33 @@ def test_the_captured_step_skips_the_unused_kernels_alone():
   assert not skipped.d.wrap_xpos.numpy().any() and computed.d.wrap_xpos.numpy().any()
   for name, tolerance in (("ten_length", 1e-5), ("actuator_force", 1e-3), ("act", 1e-6), ("qpos", 1e-4), ("qvel", 1e-2)):
     torch.testing.assert_close(getattr(skipped, name), getattr(computed, name), rtol=0, atol=tolerance, msg=name)
+
+
+def test_multiccd_objects_reach_their_own_cuda_graph():
+  # The CPU twin: tests/test_reliability.py::test_multiccd_objects_step_as_a_group_of_their_own. Pre-grasp
+  # contacts per world on the GPU, for the grouped physics and for each setting alone; float32 may see a
+  # contact at the margin come or go.
+  mixed = mixed_lib.build_mixed(("airplane", "wineglass"), np.arange(16) % 2)
+  qpos = torch.stack([torch.tensor(load_task(t).qpos_init) for t in ("airplane-fly1", "wineglass-drink2")] * 8).cuda()
+  everywhere = torch.ones(16, dtype=torch.bool, device="cuda")
+
+  def contacts(physics: WarpPhysics, rows: torch.Tensor) -> np.ndarray:
+    n = len(rows)
+    physics.set_state(torch.ones(n, dtype=torch.bool, device="cuda"), rows, torch.zeros_like(rows))
+    mujoco_warp.collision(physics.m, physics.d)
+    total = int(physics.d.nacon.numpy()[0])
+    return np.bincount(physics.d.contact.worldid.numpy()[:total], minlength=n)
+
+  grouped = make_physics(mixed, "cuda", PhysicsCfg(ccd_iterations=16, multiccd=False, multiccd_objects=("wineglass",)))
+  # Airplane with one contact a pair, wineglass with several: 11 and 46 on the CPU.
+  for group, worlds, multiccd, ncon in ((grouped.groups[0], np.arange(0, 16, 2), False, 11), (grouped.groups[1], np.arange(1, 16, 2), True, 46)):
+    alone = contacts(WarpPhysics(mixed, "cuda", PhysicsCfg(ccd_iterations=16, multiccd=multiccd)), qpos)[worlds]
+    assert np.abs(alone - ncon).max() <= 1, (multiccd, alone)
+    assert np.abs(contacts(group, qpos[worlds]) - alone).max() <= 1, (multiccd, alone)
+  # Two control steps through each group's captured graph.
+  grouped.set_state(everywhere, qpos, torch.zeros_like(qpos))
+  for _ in range(2):
+    grouped.ctrl.fill_(0.2)
+    grouped.step()
+  assert all(group._graph is not None for group in grouped.groups)
+  assert torch.isfinite(grouped.qpos).all() and not torch.equal(grouped.qpos, qpos.to(grouped.qpos.dtype))

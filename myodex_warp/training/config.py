@@ -210,7 +210,8 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
   32000 worlds × 25 steps. Whether it learns as well as the paper preset has not been measured. The budget
   equals the paper's 51.2 M samples.
   One contact per convex pair (`--env.physics.no-multiccd`) is 21 % faster again, but the wineglass then rests
-  7-9 mm elsewhere on the table, so it is not the default (docs/performance.md). A checkpoint every 10
+  7-9 mm elsewhere on the table, so it is not the default (docs/performance.md); `--env.physics.multiccd-objects
+  wineglass` keeps several contacts for the wineglass alone, whose speed and parity are not yet measured. A checkpoint every 10
   iterations bounds what a crash loses to about 25 s of training at 4096 worlds and 2 minutes at 32000, whose
   whole budget is 64 iterations; each checkpoint is 2.5 MB.
   """
