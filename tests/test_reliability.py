@@ -427,3 +427,9 @@ def test_bad_multiccd_objects_are_named(cfg, message):
   for backend in ("warp", "mujoco"):
     with pytest.raises(MyoDexError, match=message):
       make_physics(mixed, "cpu", dataclasses.replace(cfg, backend=backend))
+
+
+def test_one_warp_physics_refuses_two_contact_models():
+  mixed = mixed_lib.build_mixed(("airplane", "wineglass"), np.array([0, 1]))
+  with pytest.raises(MyoDexError, match=r"cannot keep multiccd for \['wineglass'\]; build the physics with make_physics"):
+    WarpPhysics(mixed, "cpu", PhysicsCfg(backend="warp", multiccd=False, multiccd_objects=("wineglass",)))

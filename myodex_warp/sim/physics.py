@@ -176,6 +176,11 @@ class WarpPhysics:
     self.device = device
     self.nworld = mixed.nworld
     check_ccd_block_dim(cfg.ccd_block_dim)
+    if cfg.multiccd_objects:
+      raise MyoDexError(
+        f"one WarpPhysics steps one contact model, so it cannot keep multiccd for {list(cfg.multiccd_objects)}; "
+        "build the physics with make_physics, which steps those worlds as a group of their own"
+      )
     if cfg.compile_workers is not None and cfg.compile_workers < 1:
       raise MyoDexError(f"compile_workers is {cfg.compile_workers}; give at least 1, or None for one per CPU core")
     if cfg.ccd_iterations is not None or not cfg.multiccd:
