@@ -139,11 +139,8 @@ def test_multiccd_objects_reach_their_own_cuda_graph():
   everywhere = torch.ones(16, dtype=torch.bool, device="cuda")
 
   def contacts(physics: WarpPhysics, rows: torch.Tensor) -> np.ndarray:
-    n = len(rows)
-    physics.set_state(torch.ones(n, dtype=torch.bool, device="cuda"), rows, torch.zeros_like(rows))
-    mujoco_warp.collision(physics.m, physics.d)
-    total = int(physics.d.nacon.numpy()[0])
-    return np.bincount(physics.d.contact.worldid.numpy()[:total], minlength=n)
+    physics.set_state(torch.ones(len(rows), dtype=torch.bool, device="cuda"), rows, torch.zeros_like(rows))
+    return np.bincount(_sorted_contacts(physics)[0][:, 0], minlength=len(rows))
 
   grouped = make_physics(mixed, "cuda", PhysicsCfg(ccd_iterations=16, multiccd=False, multiccd_objects=("wineglass",)))
   # Airplane with one contact a pair, wineglass with several: 11 and 46 on the CPU.

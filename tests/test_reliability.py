@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import mujoco
+import mujoco_warp
 import numpy as np
 import pytest
 import torch
@@ -361,8 +362,6 @@ def _stepped(physics, qpos: torch.Tensor, ctrl: torch.Tensor):
 
 def _contacts_per_world(physics: WarpPhysics, qpos: torch.Tensor) -> np.ndarray:
   """(nworld,) contacts of each world at qpos (nworld, nq), MuJoCo Warp's collision alone."""
-  import mujoco_warp
-
   physics.set_state(torch.ones(len(qpos), dtype=torch.bool), qpos, torch.zeros(len(qpos), physics.qvel.shape[1]))
   mujoco_warp.collision(physics.m, physics.d)
   n = int(physics.d.nacon.numpy()[0])

@@ -70,9 +70,10 @@ class ParityArgs:
 
 
 def physics_overrides(args: ParityArgs) -> dict[str, dict]:
-  """The physics overrides of each setting: `ccd_iterations` (None: the model's own) and `multiccd`."""
+  """The physics overrides of each setting: `ccd_iterations` (None: the model's own), `multiccd` and the
+  objects that keep it (the candidate's alone)."""
   return {
-    "baseline": {"ccd_iterations": args.baseline_ccd_iterations, "multiccd": args.baseline_multiccd},
+    "baseline": {"ccd_iterations": args.baseline_ccd_iterations, "multiccd": args.baseline_multiccd, "multiccd_objects": ()},
     "candidate": {"ccd_iterations": args.ccd_iterations, "multiccd": args.multiccd, "multiccd_objects": tuple(args.multiccd_objects)},
   }
 
@@ -187,7 +188,7 @@ def parity(args: ParityArgs) -> dict:
       setting: {
         "ccd_iterations": requested[setting]["ccd_iterations"] or model_ccd,
         "multiccd": requested[setting]["multiccd"],
-        "multiccd_objects": list(requested[setting].get("multiccd_objects", ())),
+        "multiccd_objects": list(requested[setting]["multiccd_objects"]),
         "seconds": sum(run["seconds"] for run in runs[setting]),
         "runs": runs[setting],
       }
@@ -202,7 +203,7 @@ def parity(args: ParityArgs) -> dict:
 def describe(setting: dict) -> str:
   """One setting in words, e.g. `ccd_iterations 12, one contact per pair`."""
   contacts = "several contacts per pair" if setting["multiccd"] else "one contact per pair"
-  if setting.get("multiccd_objects"):
+  if setting["multiccd_objects"]:
     contacts += f" (several for {', '.join(setting['multiccd_objects'])})"
   return f"ccd_iterations {setting['ccd_iterations']}, {contacts}"
 
