@@ -95,6 +95,7 @@ for phase in "$@"; do
         --runner.max-samples "$samples" --runner.log-root "$root" --runner.run-name prior ${TRAIN_ARGS:-} \
         2>&1 | grep -v "^Module" | tee -a "$res/train.log" | tail -n 40 | tee -a "$res/log.txt"
       log "training process: $(($(date +%s) - start)) s of wall-clock"
+      log "iterations whose physics buffers overflowed: $(grep -c '"overflowed": true' "$root/prior/metrics.jsonl")"
       ckpt=$root/prior/latest.pt
       [ -f "$ckpt" ] && [ -z "${TRAIN_TIMEOUT:-}" ] && parity "$ckpt"
       # Only the metrics and the resolved config travel back; a TRAIN_ROOT in the checkout keeps the checkpoints

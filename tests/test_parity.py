@@ -8,6 +8,7 @@ from tiny_runs import TASKS
 from myodex_warp import cli
 from myodex_warp.bench.parity import METRICS, ParityArgs, default_out, main
 from myodex_warp.errors import MyoDexError
+from myodex_warp.sim.physics import MujocoPhysics, Overflow
 
 EPISODE_LENGTH = 6
 SEEDS = (0, 1, 2)
@@ -38,7 +39,20 @@ def test_same_setting_has_zero_difference_and_parity(same_setting):
   assert all(row["diff"] == 0.0 for row in doc["task_success"].values())
   baseline, candidate = (doc["settings"][s]["runs"] for s in ("baseline", "candidate"))
   assert [run["tasks"] for run in baseline] == [run["tasks"] for run in candidate]
-  assert doc["parity"] is True
+  assert doc["overflowed"] == {"baseline": False, "candidate": False} and doc["parity"] is True
+
+
+def test_an_overflow_under_a_setting_makes_the_verdict_no(prior, tmp_path, monkeypatch, capsys):
+  # Both settings step the same physics here, so every metric is within noise: only the overflow says no.
+  full = Overflow(overflowed=True, messages=["MuJoCo C's arena filled"])
+  monkeypatch.setattr(MujocoPhysics, "overflow", lambda self: full)
+  args = ParityArgs(checkpoint=str(prior.checkpoint), episodes=1, seeds=(0, 1), episode_length=3, out=str(tmp_path / "p.json"))
+  doc = main(args)
+  assert all(doc["metrics"][key]["within_noise"] for key in METRICS)
+  assert doc["overflowed"] == {"baseline": True, "candidate": True} and doc["parity"] is False
+  assert all(run["overflowed"] for setting in doc["settings"].values() for run in setting["runs"])
+  printed = capsys.readouterr().out
+  assert "physics buffers overflowed under the baseline and the candidate" in printed and "parity: NO" in printed
 
 
 def test_seeds_give_different_metrics(same_setting):
@@ -56,7 +70,7 @@ def test_document_keys(same_setting):
   doc = json.loads(out.read_text())
   assert set(doc) == {
     "format", "checkpoint", "tasks", "episodes", "episode_length", "seeds", "device", "backend", "settings", "metrics",
-    "task_success", "parity",
+    "task_success", "overflowed", "parity",
   }  # fmt: skip
   assert doc["format"] == "myodex-parity/1" and doc["backend"] == "mujoco" and doc["tasks"] == list(TASKS)
   assert doc["episodes"] == 1 and doc["episode_length"] == EPISODE_LENGTH and doc["seeds"] == list(SEEDS)
@@ -65,7 +79,8 @@ def test_document_keys(same_setting):
     assert set(setting) == {"ccd_iterations", "multiccd", "multiccd_objects", "seconds", "runs"} and setting["seconds"] > 0
     assert setting["ccd_iterations"] == 35 and setting["multiccd"] is True and setting["multiccd_objects"] == []
     for run in setting["runs"]:
-      assert set(run) == {"seed", "seconds", "tasks", "mean"} and set(run["mean"]) == set(METRICS)
+      assert set(run) == {"seed", "seconds", "overflowed", "tasks", "mean"} and set(run["mean"]) == set(METRICS)
+      assert run["overflowed"] is False
       assert set(run["tasks"]) == set(TASKS)
       assert all(set(row) == {*METRICS, "episodes"} and row["episodes"] >= 1 for row in run["tasks"].values())
   assert set(doc["metrics"]) == set(METRICS) and set(doc["task_success"]) == set(TASKS)

@@ -263,7 +263,8 @@ def test_training_reports_overflowing_buffers(tmp_path):
   cfg = tiny_cfg(tmp_path, "overflow", 1)
   cfg.env.physics = PhysicsCfg(backend="warp", nconmax=2, njmax=10)
   with pytest.warns(UserWarning, match=r"buffers overflowed .* physics.nconmax \(now 2 per world\).*--env.physics.nconmax"):
-    runner_lib.train(cfg)
+    result = runner_lib.train(cfg)
+  assert [r["overflowed"] for r in runner_lib.read_jsonl(result.run_dir / "metrics.jsonl")] == [True]
 
 
 def _wineglass_physics(cfg: PhysicsCfg) -> tuple[WarpPhysics | MujocoPhysics, scene.TaskScene]:
@@ -399,6 +400,25 @@ def test_one_world_of_an_object_keeps_its_own_geoms_in_a_group():
   grouped = make_physics(mixed, "cpu", PhysicsCfg(backend="warp", multiccd=False, multiccd_objects=("wineglass",)))
   assert grouped.groups[1].m.geom_dataid.shape[0] == 2
   np.testing.assert_array_equal(_contacts_per_world(grouped.groups[1], qpos[1:2]), [46])
+
+
+def test_each_group_keeps_the_whole_batchs_contact_buffer():
+  # At the pre-grasps the broadphase pairs a world are airplane 33, wineglass 39: 177 in all. With 36 slots a
+  # world, one batch's 180 hold them, while the wineglass's two worlds alone have 72 for their 78.
+  mixed = mixed_lib.build_mixed(("airplane", "wineglass"), np.array([0, 1, 0, 1, 0]))
+  qpos, ctrl = _two_object_state(mixed)
+  wineglass = np.flatnonzero(mixed.world_object == 1)
+  cfg = PhysicsCfg(backend="warp", nconmax=36, multiccd=False, multiccd_objects=("wineglass",))
+  several = dataclasses.replace(cfg, multiccd=True, multiccd_objects=())
+  assert not _stepped(WarpPhysics(mixed, "cpu", several), qpos, ctrl[:1]).overflow().overflowed
+  alone = _stepped(WarpPhysics(mixed_lib.world_subset(mixed, wineglass), "cpu", several), qpos[wineglass], ctrl[:1, wineglass])
+  with pytest.warns(UserWarning, match="BROADPHASE"):
+    assert alone.overflow().overflowed
+  grouped = make_physics(mixed, "cpu", cfg)
+  assert [g.d.naconmax for g in grouped.groups] == [180, 180]
+  np.testing.assert_array_equal(_contacts_per_world(grouped.groups[1], qpos[wineglass]), [46, 46])
+  assert int(grouped.groups[1].d.ncollision.numpy()[0]) == 78
+  assert not _stepped(grouped, qpos, ctrl[:1]).overflow().overflowed
 
 
 def test_mujoco_c_sets_multiccd_per_object():

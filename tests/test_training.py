@@ -21,7 +21,7 @@ from myodex_warp.training.distill import DistillCfg, distill
 from myodex_warp.training.evaluate import evaluate
 from tiny_runs import ROOT, SAMPLES, TASKS, script, tiny_args
 
-METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "collect_s", "update_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "tasks"}
+METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "collect_s", "update_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "overflowed", "tasks"}
 
 
 @pytest.fixture(scope="module")
@@ -98,6 +98,7 @@ def test_multitask_writes_run_and_resumes(prior, runs):
     assert r["collect_s"] > 0 and r["update_s"] > 0
     assert abs(SAMPLES / (r["collect_s"] + r["update_s"]) - r["samples_per_s"]) < 0.01 * r["samples_per_s"]
   assert abs(sum(r["collect_s"] + r["update_s"] for r in records) - records[-1]["wall_time"]) < 0.01
+  assert [r["overflowed"] for r in records] == [False, False]
   assert set(records[-1]["tasks"]) <= set(TASKS)
   data = runner_lib.load_checkpoint(run_dir / "latest.pt")
   assert data["iter"] == 2 and (data["infos"]["iteration"], data["infos"]["samples"]) == (2, 2 * SAMPLES)

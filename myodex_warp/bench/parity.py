@@ -12,7 +12,8 @@ environment of its own.
 For each metric (success, error, orientation; the mean over tasks) it reports the mean over seeds of each
 setting, the difference candidate - baseline and its standard error sqrt(var_b / K + var_c / K) from the
 sample variances over the K seeds; the difference is within noise when |diff| <= 2 se. The verdict `parity`
-holds when all three are. The document (`"format": "myodex-parity/1"`) also holds every run's per-task
+holds when all three are and no physics buffer overflowed under either setting: an overflow drops contacts or
+constraint rows, so those metrics say nothing of the setting (`overflowed`, per setting and per run). The document (`"format": "myodex-parity/1"`) also holds every run's per-task
 metrics, the per-task success differences and the wall-clock seconds of each setting.
 """
 
@@ -169,10 +170,13 @@ def parity(args: ParityArgs) -> dict:
       start = time.perf_counter()
       metrics = run_episodes(envs[setting], actor, stochastic=True)
       seconds = time.perf_counter() - start
+      # Read after every run, as it clears the flags: each run is marked by its own overflows.
+      overflowed = envs[setting].physics.overflow().overflowed
       tasks = task_rows(metrics, names)
       mean = {key: statistics.fmean(row[key] for row in tasks.values()) for key in METRICS}
-      runs[setting].append({"seed": seed, "seconds": seconds, "tasks": tasks, "mean": mean})
+      runs[setting].append({"seed": seed, "seconds": seconds, "overflowed": overflowed, "tasks": tasks, "mean": mean})
   metrics, success = summarise(runs, names)
+  overflowed = {setting: any(run["overflowed"] for run in runs[setting]) for setting in SETTINGS}
   env = envs["baseline"]
   model_ccd = int(env.model.opt.ccd_iterations)
   return {
@@ -196,7 +200,8 @@ def parity(args: ParityArgs) -> dict:
     },
     "metrics": metrics,
     "task_success": success,
-    "parity": all(metrics[key]["within_noise"] for key in METRICS),
+    "overflowed": overflowed,
+    "parity": all(metrics[key]["within_noise"] for key in METRICS) and not any(overflowed.values()),
   }
 
 
@@ -221,6 +226,10 @@ def print_table(doc: dict) -> None:
   print(f"{'seconds':<12} {settings['baseline']['seconds']:>10.2f} {settings['candidate']['seconds']:>10.2f}")
   for name, row in doc["task_success"].items():
     print(f"  success {name:<24} {row['baseline']:>8.3f} {row['candidate']:>8.3f} {row['diff']:>+8.3f} (se {row['se']:.3f})")
+  overflowed = [setting for setting, flag in doc["overflowed"].items() if flag]
+  if overflowed:
+    dropped = "contacts or constraint rows were dropped, so the verdict is NO"
+    print(f"physics buffers overflowed under the {' and the '.join(overflowed)}: {dropped}")
   print(f"parity: {'yes' if doc['parity'] else 'NO'}")
 
 

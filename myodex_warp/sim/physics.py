@@ -162,9 +162,13 @@ class Overflow:
 
 
 class WarpPhysics:
-  """MuJoCo Warp over a mixed model; see the module docstring for the tensors it exposes."""
+  """MuJoCo Warp over a mixed model; see the module docstring for the tensors it exposes.
 
-  def __init__(self, mixed: MixedModel, device: str, cfg: PhysicsCfg):
+  The worlds share one buffer of contacts and broadphase pairs, `naconmax` slots (None: `cfg.nconmax` for each
+  world); a group of a larger batch passes the whole batch's (see `GroupedPhysics`).
+  """
+
+  def __init__(self, mixed: MixedModel, device: str, cfg: PhysicsCfg, naconmax: int | None = None):
     import mujoco_warp as mjw
     import warp as wp
 
@@ -199,7 +203,9 @@ class WarpPhysics:
       stand_ins = unused_kernels.unused_kernels(self.m) if cfg.skip_unused_kernels else {}
       self.skipped = tuple(stand_ins)
       self._skipping = lambda: unused_kernels.skipping(stand_ins)
-      self.d = mjw.make_data(mixed.model, nworld=self.nworld, nconmax=cfg.nconmax, njmax=cfg.njmax, naccdmax=cfg.naccdmax)
+      self.d = mjw.make_data(
+        mixed.model, nworld=self.nworld, nconmax=cfg.nconmax, njmax=cfg.njmax, naconmax=naconmax, naccdmax=cfg.naccdmax
+      )
       if cfg.compile_workers != 1:
         from myodex_warp.sim.compile import compile_kernels
 
@@ -467,6 +473,11 @@ class GroupedPhysics:
   the same stream and gathers their state into the tensors; `set_state` and `forward` go to every group. The
   tensors are copies of the groups' state, not views: write `ctrl` before a step and set the state with
   `set_state`, as the env does.
+
+  Each group keeps the whole batch's buffer of contacts and broadphase pairs, `nconmax × nworld` slots. In one
+  batch the busy worlds borrow the slots the others leave free, and `nconmax` is sized from that total
+  (docs/reliability.md): the wineglass's worlds need more than the gpu preset's 64 a world, and a group of
+  them alone with `nconmax × its worlds` overflowed its broadphase in training (docs/performance.md).
   """
 
   _FIELDS = ("qpos", "qvel", "act", "ctrl", "actuator_force", "xipos", "ximat", "ten_length", "time")
@@ -478,7 +489,9 @@ class GroupedPhysics:
     covered = np.sort(np.concatenate([worlds for worlds, _ in groups]))
     if not np.array_equal(covered, np.arange(self.nworld)):
       raise MyoDexError(f"the groups' worlds must be each of the {self.nworld} worlds once")
-    self.groups = [WarpPhysics(world_subset(mixed, worlds), device, cfg) for worlds, cfg in groups]
+    self.groups = [
+      WarpPhysics(world_subset(mixed, worlds), device, cfg, naconmax=cfg.nconmax * self.nworld) for worlds, cfg in groups
+    ]
     self._index = [torch.as_tensor(worlds, device=self.groups[0].qpos.device) for worlds, _ in groups]
     for name in self._FIELDS:
       first = getattr(self.groups[0], name)

@@ -10,8 +10,9 @@ A run directory `<log_root>/<run_name>/` holds:
   samples done), `wall_time` (s of training, summed over resumed sessions), `samples_per_s`, `collect_s` and
   `update_s` (the iteration's seconds of collection, returns included, and of the PPO update), `mean_reward`
   (mean return of the episodes finished in the iteration; null if none), `step_reward` (mean reward per step),
-  `episodes`, `mean_success`, `mean_error` (means over the tasks with a finished episode; null if none) and
-  `tasks` ({task: {"success", "error"}});
+  `episodes`, `mean_success`, `mean_error` (means over the tasks with a finished episode; null if none),
+  `overflowed` (whether a physics buffer overflowed during the iteration: its physics is wrong, and the backend
+  also warned) and `tasks` ({task: {"success", "error"}});
 - checkpoints `model_<iterations>.pt` every `save_interval` iterations and at the end, and `latest.pt`; each is
   written atomically, so a write cut short never replaces the last complete one;
 - `curve.png`: success against samples (the paper's Fig. 7), written at the end;
@@ -452,7 +453,7 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
     progress.wall_time += dt
     step_reward = float(rollout.reward_sum) / cfg.runner.num_steps_per_env
     record = _metrics_record(progress, dt, n, returns.pop(), step_reward, vec_env.last_metrics)
-    record.update(collect_s=round(collect_s, 3), update_s=round(dt - collect_s, 3))
+    record.update(collect_s=round(collect_s, 3), update_s=round(dt - collect_s, 3), overflowed=overflow.overflowed)
     append_jsonl(run_dir / METRICS, record)
     _log_tensorboard(writer, progress.iteration, record, losses, alg, rollout.log)
     writer.add_scalar("Physics/ncon_max", overflow.ncon_max, progress.iteration)
