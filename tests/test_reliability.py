@@ -259,12 +259,14 @@ def test_training_carries_on_when_a_world_blows_up(tmp_path, monkeypatch):
   assert all(torch.isfinite(v).all() for v in actor.values())
 
 
-def test_training_reports_overflowing_buffers(tmp_path):
-  cfg = tiny_cfg(tmp_path, "overflow", 1)
+def test_training_reports_overflowing_buffers(tmp_path, capsys):
+  cfg = tiny_cfg(tmp_path, "overflow", 2)
   cfg.env.physics = PhysicsCfg(backend="warp", nconmax=2, njmax=10)
   with pytest.warns(UserWarning, match=r"buffers overflowed .* physics.nconmax \(now 2 per world\).*--env.physics.nconmax"):
     result = runner_lib.train(cfg)
-  assert [r["overflowed"] for r in runner_lib.read_jsonl(result.run_dir / "metrics.jsonl")] == [True]
+  assert [r["overflowed"] for r in runner_lib.read_jsonl(result.run_dir / "metrics.jsonl")] == [True, True]
+  lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("it ")]
+  assert len(lines) == 2 and all(line.endswith("  physics buffers overflowed") for line in lines)
 
 
 def _wineglass_physics(cfg: PhysicsCfg) -> tuple[WarpPhysics | MujocoPhysics, scene.TaskScene]:

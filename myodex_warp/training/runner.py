@@ -319,6 +319,8 @@ def _progress_line(record: dict, total: int) -> str:
     f"it {record['iteration']}/{total}  samples {record['samples']}  {record['samples_per_s']:.0f} samples/s  "
     f"return {fmt(record['mean_reward'], '.2f')}  success {fmt(record['mean_success'], '.3f')}  "
     f"error {fmt(record['mean_error'], '.3f')}  t {record['wall_time']:.0f}s"
+    # Python shows a warning once per place in the code, so an overflow after the first is marked here.
+    + ("  physics buffers overflowed" if record["overflowed"] else "")
   )
 
 
