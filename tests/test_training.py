@@ -7,12 +7,14 @@ import json
 import math
 import subprocess
 import sys
+import warnings
 
 import pytest
 import torch
 
 from myodex_warp.analysis.report import load_eval
 from myodex_warp.errors import MyoDexError
+from myodex_warp.sim.physics import MujocoPhysics, Overflow
 from myodex_warp.training import finetune as finetune_lib
 from myodex_warp.training import precision as precision_lib
 from myodex_warp.training import runner as runner_lib
@@ -191,6 +193,21 @@ def test_distillation_lowers_imitation_loss(expert, tmp_path):
 def test_distill_needs_experts(tmp_path):
   with pytest.raises(MyoDexError, match="at least one expert"):
     distill(DistillCfg(out=str(tmp_path)))
+
+
+def test_evaluate_reports_overflowing_buffers_once_per_level(prior, tmp_path, monkeypatch):
+  # MuJoCo C's arena cannot be made to fill here, so its report is replaced by a full one.
+  calls = []
+
+  def overflow(physics):
+    calls.append(physics)
+    warnings.warn("MuJoCo C's arena filled", UserWarning, stacklevel=2)
+    return Overflow(overflowed=True, messages=["MuJoCo C's arena filled"])
+
+  monkeypatch.setattr(MujocoPhysics, "overflow", overflow)
+  with pytest.warns(UserWarning, match="arena filled"):
+    evaluate(prior.checkpoint, episodes=1, noise_mm=(0.0, 20.0), out_dir=tmp_path)
+  assert len(calls) == 2
 
 
 def test_evaluate_writes_eval_documents(prior, tmp_path):

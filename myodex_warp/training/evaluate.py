@@ -128,6 +128,8 @@ def evaluate(
     # The environment reads the noise level at every observation, so one environment serves every level.
     env.cfg.observations.noise_mm = float(level)
     doc = eval_document(str(checkpoint), infos, kind, label, episodes, level, run_episodes(env, actor))
+    # The backends warn of buffers that overflowed during the level's episodes, whose metrics are then wrong.
+    env.physics.overflow()
     atomic_write_text(out_dir / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', label)}_noise{level:g}mm.json", json.dumps(doc, indent=2))
     docs[float(level)] = doc
   if len(docs) > 1:
