@@ -404,6 +404,16 @@ def test_one_world_of_an_object_keeps_its_own_geoms_in_a_group():
   np.testing.assert_array_equal(_contacts_per_world(grouped.groups[1], qpos[1:2]), [46])
 
 
+@pytest.mark.parametrize(("objects", "multiccd"), [(("airplane",), False), (("wineglass",), True)])
+def test_a_batch_of_one_contact_model_steps_as_one_warp_physics(objects, multiccd):
+  # Tasks without the named objects (a fine-tuning split, say) or with them alone need no groups.
+  mixed = mixed_lib.build_mixed(objects, np.zeros(2, dtype=int))
+  physics = make_physics(mixed, "cpu", PhysicsCfg(backend="warp", multiccd=False, multiccd_objects=("wineglass",)))
+  assert isinstance(physics, WarpPhysics) and physics.cfg.multiccd is multiccd and physics.cfg.multiccd_objects == ()
+  off = bool(physics.model_host.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MULTICCD)
+  assert off is not multiccd
+
+
 def test_each_group_keeps_the_whole_batchs_contact_buffer():
   # At the pre-grasps the broadphase pairs a world are airplane 33, wineglass 39: 177 in all. With 36 slots a
   # world, one batch's 180 hold them, while the wineglass's two worlds alone have 72 for their 78.

@@ -542,10 +542,10 @@ def make_physics(mixed: MixedModel, device: str, cfg: PhysicsCfg) -> WarpPhysics
     return MujocoPhysics(mixed, device, cfg)
   check_multiccd_objects(cfg)
   keep = np.isin(np.asarray(mixed.objects)[mixed.world_object], cfg.multiccd_objects)
+  one = dataclasses.replace(cfg, multiccd_objects=())
   if not keep.any():
-    return WarpPhysics(mixed, device, cfg)
+    return WarpPhysics(mixed, device, one)
   several = dataclasses.replace(cfg, multiccd=True, multiccd_objects=())
   if keep.all():
     return WarpPhysics(mixed, device, several)
-  one = dataclasses.replace(cfg, multiccd_objects=())
   return GroupedPhysics(mixed, device, [(np.flatnonzero(~keep), one), (np.flatnonzero(keep), several)])
