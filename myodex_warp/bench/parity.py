@@ -13,8 +13,9 @@ For each metric (success, error, orientation; the mean over tasks) it reports th
 setting, the difference candidate - baseline and its standard error sqrt(var_b / K + var_c / K) from the
 sample variances over the K seeds; the difference is within noise when |diff| <= 2 se. The verdict `parity`
 holds when all three are and no physics buffer overflowed under either setting: an overflow drops contacts or
-constraint rows, so those metrics say nothing of the setting (`overflowed`, per setting and per run). The document (`"format": "myodex-parity/1"`) also holds every run's per-task
-metrics, the per-task success differences and the wall-clock seconds of each setting.
+constraint rows, so those metrics say nothing of the setting (`overflowed`, per setting and per run). The
+document (`"format": "myodex-parity/1"`) also holds every run's per-task metrics, the per-task success
+differences and the wall-clock seconds of each setting.
 """
 
 from __future__ import annotations
