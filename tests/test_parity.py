@@ -6,7 +6,7 @@ import pytest
 from tiny_runs import TASKS
 
 from myodex_warp import cli
-from myodex_warp.bench.parity import METRICS, ParityArgs, default_out, main
+from myodex_warp.bench.parity import METRICS, ParityArgs, default_out, main, summarise, task_cell
 from myodex_warp.errors import MyoDexError
 from myodex_warp.sim.physics import MujocoPhysics, Overflow
 
@@ -36,7 +36,7 @@ def test_same_setting_has_zero_difference_and_parity(same_setting):
   for key in METRICS:
     row = doc["metrics"][key]
     assert row["diff"] == 0.0 and row["baseline"] == row["candidate"] and row["within_noise"]
-  assert all(row["diff"] == 0.0 for row in doc["task_success"].values())
+  assert all(row["diff"] == 0.0 for rows in doc["task_metrics"].values() for row in rows.values())
   baseline, candidate = (doc["settings"][s]["runs"] for s in ("baseline", "candidate"))
   assert [run["tasks"] for run in baseline] == [run["tasks"] for run in candidate]
   assert doc["overflowed"] == {"baseline": False, "candidate": False} and doc["parity"] is True
@@ -55,6 +55,32 @@ def test_an_overflow_under_a_setting_makes_the_verdict_no(prior, tmp_path, monke
   assert "physics buffers overflowed under the baseline and the candidate" in printed and "parity: NO" in printed
 
 
+def _run(tasks: dict[str, tuple[float, float, float]]) -> dict:
+  """One run's record from per-task (success, error, orientation), with the mean over tasks as `parity` makes it."""
+  rows = {name: dict(zip(METRICS, values)) for name, values in tasks.items()}
+  return {"tasks": rows, "mean": {key: sum(row[key] for row in rows.values()) / len(rows) for key in METRICS}}
+
+
+def test_task_metrics_compare_each_metric_of_each_task_over_seeds():
+  # Two seeds a setting. Task a's success: baseline 0.0, 0.2 and candidate 0.1, 0.5, so diff = 0.3 - 0.1 = 0.2
+  # and se = sqrt(0.02 / 2 + 0.08 / 2) = sqrt(0.05). Task b's error: baseline 0.10, 0.10 and candidate 0.11,
+  # 0.13, so diff = 0.02 and se = sqrt(0 + 0.0002 / 2) = 0.01.
+  runs = {
+    "baseline": [_run({"a": (0.0, 0.5, 1.0), "b": (0.0, 0.10, 2.0)}), _run({"a": (0.2, 0.5, 1.0), "b": (0.0, 0.10, 2.0)})],
+    "candidate": [_run({"a": (0.1, 0.5, 1.0), "b": (0.0, 0.11, 2.0)}), _run({"a": (0.5, 0.5, 1.0), "b": (0.0, 0.13, 2.0)})],
+  }
+  metrics, tasks = summarise(runs, ("a", "b"))
+  a, b = tasks["success"]["a"], tasks["error"]["b"]
+  assert a["baseline"] == pytest.approx(0.1) and a["candidate"] == pytest.approx(0.3)
+  assert a["diff"] == pytest.approx(0.2) and a["se"] == pytest.approx(0.05**0.5) and a["within_noise"]
+  assert b["diff"] == pytest.approx(0.02) and b["se"] == pytest.approx(0.01)
+  assert tasks["success"]["b"] == {"baseline": 0.0, "candidate": 0.0, "diff": 0.0, "se": 0.0, "within_noise": True}
+  # The means over the two tasks: success 0.05, 0.15 against 0.05, 0.25.
+  assert metrics["success"]["diff"] == pytest.approx(0.1) and metrics["error"]["diff"] == pytest.approx(0.01)
+  assert task_cell(b, 1e3, 2) == "+20.00 (10.00) "
+  assert task_cell({**b, "diff": 0.03, "within_noise": False}, 1e3, 2) == "+30.00 (10.00)*"
+
+
 def test_seeds_give_different_metrics(same_setting):
   _, out = same_setting
   doc = json.loads(out.read_text())
@@ -70,9 +96,9 @@ def test_document_keys(same_setting):
   doc = json.loads(out.read_text())
   assert set(doc) == {
     "format", "checkpoint", "tasks", "episodes", "episode_length", "seeds", "device", "backend", "settings", "metrics",
-    "task_success", "overflowed", "parity",
+    "task_metrics", "overflowed", "parity",
   }  # fmt: skip
-  assert doc["format"] == "myodex-parity/1" and doc["backend"] == "mujoco" and doc["tasks"] == list(TASKS)
+  assert doc["format"] == "myodex-parity/2" and doc["backend"] == "mujoco" and doc["tasks"] == list(TASKS)
   assert doc["episodes"] == 1 and doc["episode_length"] == EPISODE_LENGTH and doc["seeds"] == list(SEEDS)
   assert set(doc["settings"]) == {"baseline", "candidate"}
   for setting in doc["settings"].values():
@@ -83,8 +109,9 @@ def test_document_keys(same_setting):
       assert run["overflowed"] is False
       assert set(run["tasks"]) == set(TASKS)
       assert all(set(row) == {*METRICS, "episodes"} and row["episodes"] >= 1 for row in run["tasks"].values())
-  assert set(doc["metrics"]) == set(METRICS) and set(doc["task_success"]) == set(TASKS)
-  for row in [*doc["metrics"].values(), *doc["task_success"].values()]:
+  assert set(doc["metrics"]) == set(doc["task_metrics"]) == set(METRICS)
+  assert all(list(rows) == list(TASKS) for rows in doc["task_metrics"].values())
+  for row in [*doc["metrics"].values(), *(row for rows in doc["task_metrics"].values() for row in rows.values())]:
     assert set(row) == {"baseline", "candidate", "diff", "se", "within_noise"}
 
 
@@ -101,6 +128,7 @@ def test_command_line_compares_the_model_default_with_a_candidate(prior, tmp_pat
   printed = capsys.readouterr().out
   assert "ccd_iterations 35, several contacts per pair (baseline) against ccd_iterations 10, one contact per pair (several for wineglass)" in printed
   assert "parity:" in printed
+  assert "per task, diff (se), * beyond 2 se" in printed and all(f"  {name} " in printed for name in TASKS)
 
 
 @pytest.mark.parametrize(

@@ -14,8 +14,10 @@ setting, the difference candidate - baseline and its standard error sqrt(var_b /
 sample variances over the K seeds; the difference is within noise when |diff| <= 2 se. The verdict `parity`
 holds when all three are and no physics buffer overflowed under either setting: an overflow drops contacts or
 constraint rows, so those metrics say nothing of the setting (`overflowed`, per setting and per run). The
-document (`"format": "myodex-parity/1"`) also holds every run's per-task metrics, the per-task success
-differences and the wall-clock seconds of each setting.
+document (`"format": "myodex-parity/2"`) also holds every run's per-task metrics, the same comparison for each
+metric of each task (`task_metrics[metric][task]`; the verdict reads only the means over tasks, but a setting
+that moves one object shows there first) and the wall-clock seconds of each setting. Format 1 had the per-task
+comparison of success alone, as `task_success`.
 """
 
 from __future__ import annotations
@@ -38,9 +40,12 @@ from myodex_warp.tasks import registry
 from myodex_warp.training.evaluate import load_policy, run_episodes
 from myodex_warp.training.runner import env_cfg_from_infos, load_checkpoint
 
-PARITY_FORMAT = "myodex-parity/1"
+PARITY_FORMAT = "myodex-parity/2"
 SETTINGS = ("baseline", "candidate")
 METRICS = ("success", "error", "orientation")
+# The per-task columns: metric, scale and decimals. Success is a fraction of steps that a policy barely trained
+# keeps near 1e-4, so it needs five decimals to show a difference at all.
+TASK_COLUMNS = (("success", 1.0, 5), ("error", 1e3, 2), ("orientation", 1.0, 4))
 
 
 @dataclass
@@ -139,10 +144,13 @@ def compare(baseline: list[float], candidate: list[float]) -> dict:
 
 
 def summarise(runs: dict[str, list[dict]], names: tuple[str, ...]) -> tuple[dict, dict]:
-  """Per metric the comparison of the task means; per task the comparison of success (see `compare`)."""
+  """Per metric the comparison of the task means, and per metric and task that of the task's values (see `compare`)."""
   metrics = {key: compare(*([run["mean"][key] for run in runs[setting]] for setting in SETTINGS)) for key in METRICS}
-  success = {name: compare(*([run["tasks"][name]["success"] for run in runs[setting]] for setting in SETTINGS)) for name in names}
-  return metrics, success
+  tasks = {
+    key: {name: compare(*([run["tasks"][name][key] for run in runs[setting]] for setting in SETTINGS)) for name in names}
+    for key in METRICS
+  }
+  return metrics, tasks
 
 
 def parity(args: ParityArgs) -> dict:
@@ -176,7 +184,7 @@ def parity(args: ParityArgs) -> dict:
       tasks = task_rows(metrics, names)
       mean = {key: statistics.fmean(row[key] for row in tasks.values()) for key in METRICS}
       runs[setting].append({"seed": seed, "seconds": seconds, "overflowed": overflowed, "tasks": tasks, "mean": mean})
-  metrics, success = summarise(runs, names)
+  metrics, task_metrics = summarise(runs, names)
   overflowed = {setting: any(run["overflowed"] for run in runs[setting]) for setting in SETTINGS}
   env = envs["baseline"]
   model_ccd = int(env.model.opt.ccd_iterations)
@@ -200,7 +208,7 @@ def parity(args: ParityArgs) -> dict:
       for setting in SETTINGS
     },
     "metrics": metrics,
-    "task_success": success,
+    "task_metrics": task_metrics,
     "overflowed": overflowed,
     "parity": all(metrics[key]["within_noise"] for key in METRICS) and not any(overflowed.values()),
   }
@@ -214,6 +222,11 @@ def describe(setting: dict) -> str:
   return f"ccd_iterations {setting['ccd_iterations']}, {contacts}"
 
 
+def task_cell(row: dict, scale: float, digits: int) -> str:
+  """One task's difference and standard error, e.g. `-0.72 (0.22)*`, starred when beyond 2 se."""
+  return f"{row['diff'] * scale:+.{digits}f} ({row['se'] * scale:.{digits}f}){' ' if row['within_noise'] else '*'}"
+
+
 def print_table(doc: dict) -> None:
   settings = doc["settings"]
   print(
@@ -225,8 +238,11 @@ def print_table(doc: dict) -> None:
     verdict = "yes" if row["within_noise"] else "NO"
     print(f"{key:<12} {row['baseline']:>10.4f} {row['candidate']:>10.4f} {row['diff']:>+10.4f} {row['se']:>10.4f}  {verdict}")
   print(f"{'seconds':<12} {settings['baseline']['seconds']:>10.2f} {settings['candidate']['seconds']:>10.2f}")
-  for name, row in doc["task_success"].items():
-    print(f"  success {name:<24} {row['baseline']:>8.3f} {row['candidate']:>8.3f} {row['diff']:>+8.3f} (se {row['se']:.3f})")
+  print("per task, diff (se), * beyond 2 se; the verdict reads only the means over tasks above")
+  print(f"  {'task':<24} {'success':>20} {'error (mm)':>16} {'orientation':>18}")
+  for name in doc["tasks"]:
+    cells = [task_cell(doc["task_metrics"][key][name], scale, digits) for key, scale, digits in TASK_COLUMNS]
+    print(f"  {name:<24} {cells[0]:>20} {cells[1]:>16} {cells[2]:>18}")
   overflowed = [setting for setting, flag in doc["overflowed"].items() if flag]
   if overflowed:
     dropped = "contacts or constraint rows were dropped, so the verdict is NO"

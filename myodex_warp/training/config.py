@@ -211,10 +211,11 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
   equals the paper's 51.2 M samples.
   One contact per convex pair (`--env.physics.no-multiccd`) is 21 % faster again, but the wineglass then rests
   7-9 mm elsewhere on the table, so it is not the default (docs/performance.md); `--env.physics.multiccd-objects
-  wineglass` keeps several contacts for the wineglass alone. Its first whole run took 14.1 min at 32000 worlds
-  × 25 steps on an H100, but with its wineglass group's contact buffer too small, since fixed; its speed and
-  parity are still to be measured. A checkpoint every 10 iterations bounds what a crash loses to about 25 s of
-  training at 4096 worlds and 2 minutes at 32000, whose whole budget is 64 iterations; each checkpoint is 2.5 MB.
+  wineglass` keeps several contacts for the wineglass alone: its whole run took 13.8–13.9 min at 32000 worlds
+  × 25 steps on an H200 and leaves the wineglass where it was, but one contact per pair raises the scissors'
+  success beyond noise, so it is not the default either. A checkpoint every 10 iterations bounds what a crash
+  loses to about 25 s of training at 4096 worlds and 2 minutes at 32000, whose whole budget is 64 iterations;
+  each checkpoint is 2.5 MB.
   """
   physics = PhysicsCfg(ccd_iterations=16, nconmax=64, njmax=480)
   return TrainCfg(

@@ -7,7 +7,7 @@ A run directory `<log_root>/<run_name>/` holds:
   when the work tree has changes; "unknown" outside git);
 - TensorBoard event files, with the physics' contact and constraint counts (`Physics/ncon_max`, `Physics/nefc_max`);
 - `metrics.jsonl`: one line per iteration with the keys `iteration` (iterations done), `samples` (environment
-  samples done), `wall_time` (s of training, summed over resumed sessions), `samples_per_s`, `collect_s` and
+  samples done), `wall_time` (s of training, summed over resumed processes), `samples_per_s`, `collect_s` and
   `update_s` (the iteration's seconds of collection, returns included, and of the PPO update), `mean_reward`
   (mean return of the episodes finished in the iteration; null if none), `step_reward` (mean reward per step),
   `episodes`, `mean_success`, `mean_error` (means over the tasks with a finished episode; null if none),
