@@ -31,6 +31,7 @@ from myodex_warp.envs.config import EnvCfg
 from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.sim import assets, scene
+from myodex_warp.sim import physics as physics_lib
 from myodex_warp.sim import mixed as mixed_lib
 from myodex_warp.sim.physics import MujocoPhysics, PhysicsCfg, WarpPhysics, make_physics
 from myodex_warp.tasks import registry
@@ -412,6 +413,18 @@ def test_a_batch_of_one_contact_model_steps_as_one_warp_physics(objects, multicc
   assert isinstance(physics, WarpPhysics) and physics.cfg.multiccd is multiccd and physics.cfg.multiccd_objects == ()
   off = bool(physics.model_host.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MULTICCD)
   assert off is not multiccd
+
+
+def test_the_worlds_of_every_multiccd_object_step_in_one_group(monkeypatch):
+  # Several named objects share the group of several contacts per pair; the rest keep one. The groups are
+  # read from the arguments that GroupedPhysics would get, so no model is compiled.
+  mixed = mixed_lib.build_mixed(("airplane", "scissors", "wineglass"), np.array([0, 1, 2, 0, 2, 1]))
+  monkeypatch.setattr(physics_lib, "GroupedPhysics", lambda mixed, device, groups: groups)
+  cfg = PhysicsCfg(backend="warp", ccd_iterations=16, multiccd=False, multiccd_objects=("wineglass", "scissors"))
+  (one_worlds, one), (several_worlds, several) = make_physics(mixed, "cpu", cfg)
+  assert one_worlds.tolist() == [0, 3] and several_worlds.tolist() == [1, 2, 4, 5]
+  assert (one.multiccd, several.multiccd) == (False, True) and one.multiccd_objects == several.multiccd_objects == ()
+  assert one.ccd_iterations == several.ccd_iterations == 16
 
 
 def test_each_group_keeps_the_whole_batchs_contact_buffer():
