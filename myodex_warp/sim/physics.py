@@ -10,6 +10,8 @@ written once:
   actuator_force (nworld, nu)
   xipos          (nworld, nbody, 3)     body COM positions, consistent with qpos after `step`
   ximat          (nworld, nbody, 3, 3)  body inertial-frame orientations
+  ten_length     (nworld, ntendon)      tendon lengths
+  time           (nworld,)              simulation time
 
 `step()` advances every world by `nsubstep` physics steps and refreshes the kinematics, so that `xipos` and
 `ximat` describe the new qpos (MyoSuite computes its observation after an `mj_forward` of the new state).
@@ -90,6 +92,9 @@ class PhysicsCfg:
 
 
 CCD_BLOCK_DIMS = (32, 64, 96, 128, 160, 192, 224, 256)
+
+# The tensors every backend exposes (the module docstring), by their MuJoCo names.
+TENSORS = ("qpos", "qvel", "act", "ctrl", "actuator_force", "xipos", "ximat", "ten_length", "time")
 
 
 def check_multiccd_objects(cfg: PhysicsCfg) -> None:
@@ -212,15 +217,8 @@ class WarpPhysics:
         # The control step traced on the fresh data, before any state is written (see sim/compile.py).
         compile_kernels(self._substeps, cfg.compile_workers)
     view = wp.to_torch
-    self.qpos = view(self.d.qpos)
-    self.qvel = view(self.d.qvel)
-    self.act = view(self.d.act)
-    self.ctrl = view(self.d.ctrl)
-    self.actuator_force = view(self.d.actuator_force)
-    self.xipos = view(self.d.xipos)
-    self.ximat = view(self.d.ximat)
-    self.ten_length = view(self.d.ten_length)
-    self.time = view(self.d.time)
+    for name in TENSORS:
+      setattr(self, name, view(getattr(self.d, name)))
     self._qacc_warmstart = view(self.d.qacc_warmstart)
     self._nacon = view(self.d.nacon)
     self._nefc = view(self.d.nefc)
@@ -480,8 +478,6 @@ class GroupedPhysics:
   them alone with `nconmax × its worlds` overflowed its broadphase in training (docs/performance.md).
   """
 
-  _FIELDS = ("qpos", "qvel", "act", "ctrl", "actuator_force", "xipos", "ximat", "ten_length", "time")
-
   def __init__(self, mixed: MixedModel, device: str, groups: list[tuple[np.ndarray, PhysicsCfg]]):
     self.device = device
     self.nworld = mixed.nworld
@@ -493,14 +489,14 @@ class GroupedPhysics:
       WarpPhysics(world_subset(mixed, worlds), device, cfg, naconmax=cfg.nconmax * self.nworld) for worlds, cfg in groups
     ]
     self._index = [torch.as_tensor(worlds, device=self.groups[0].qpos.device) for worlds, _ in groups]
-    for name in self._FIELDS:
+    for name in TENSORS:
       first = getattr(self.groups[0], name)
       setattr(self, name, first.new_empty((self.nworld, *first.shape[1:])))
     self._gather()
 
   def _gather(self) -> None:
     for group, index in zip(self.groups, self._index):
-      for name in self._FIELDS:
+      for name in TENSORS:
         getattr(self, name).index_copy_(0, index, getattr(group, name))
 
   def step(self) -> None:
