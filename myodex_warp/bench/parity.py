@@ -43,9 +43,13 @@ from myodex_warp.training.runner import env_cfg_from_infos, load_checkpoint
 PARITY_FORMAT = "myodex-parity/2"
 SETTINGS = ("baseline", "candidate")
 METRICS = ("success", "error", "orientation")
-# The per-task columns: metric, scale and decimals. Success is a fraction of steps that a policy barely trained
-# keeps near 1e-4, so it needs five decimals to show a difference at all.
-TASK_COLUMNS = (("success", 1.0, 5), ("error", 1e3, 2), ("orientation", 1.0, 4))
+# The per-task columns: metric, heading, scale, decimals and width. Success is a fraction of steps that a policy
+# barely trained keeps near 1e-4, so it needs five decimals to show a difference at all.
+TASK_COLUMNS = (
+  ("success", "success", 1.0, 5, 20),
+  ("error", "error (mm)", 1e3, 2, 16),
+  ("orientation", "orientation", 1.0, 4, 18),
+)
 
 
 @dataclass
@@ -145,11 +149,11 @@ def compare(baseline: list[float], candidate: list[float]) -> dict:
 
 def summarise(runs: dict[str, list[dict]], names: tuple[str, ...]) -> tuple[dict, dict]:
   """Per metric the comparison of the task means, and per metric and task that of the task's values (see `compare`)."""
-  metrics = {key: compare(*([run["mean"][key] for run in runs[setting]] for setting in SETTINGS)) for key in METRICS}
-  tasks = {
-    key: {name: compare(*([run["tasks"][name][key] for run in runs[setting]] for setting in SETTINGS)) for name in names}
-    for key in METRICS
-  }
+  def over_seeds(value) -> dict:
+    return compare(*([value(run) for run in runs[setting]] for setting in SETTINGS))
+
+  metrics = {key: over_seeds(lambda run: run["mean"][key]) for key in METRICS}
+  tasks = {key: {name: over_seeds(lambda run: run["tasks"][name][key]) for name in names} for key in METRICS}
   return metrics, tasks
 
 
@@ -239,10 +243,10 @@ def print_table(doc: dict) -> None:
     print(f"{key:<12} {row['baseline']:>10.4f} {row['candidate']:>10.4f} {row['diff']:>+10.4f} {row['se']:>10.4f}  {verdict}")
   print(f"{'seconds':<12} {settings['baseline']['seconds']:>10.2f} {settings['candidate']['seconds']:>10.2f}")
   print("per task, diff (se), * beyond 2 se; the verdict reads only the means over tasks above")
-  print(f"  {'task':<24} {'success':>20} {'error (mm)':>16} {'orientation':>18}")
+  print(f"  {'task':<24}" + "".join(f" {heading:>{width}}" for _, heading, _, _, width in TASK_COLUMNS))
   for name in doc["tasks"]:
-    cells = [task_cell(doc["task_metrics"][key][name], scale, digits) for key, scale, digits in TASK_COLUMNS]
-    print(f"  {name:<24} {cells[0]:>20} {cells[1]:>16} {cells[2]:>18}")
+    cells = [(task_cell(doc["task_metrics"][key][name], scale, digits), width) for key, _, scale, digits, width in TASK_COLUMNS]
+    print(f"  {name:<24}" + "".join(f" {cell:>{width}}" for cell, width in cells))
   overflowed = [setting for setting, flag in doc["overflowed"].items() if flag]
   if overflowed:
     dropped = "contacts or constraint rows were dropped, so the verdict is NO"
