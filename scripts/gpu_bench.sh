@@ -9,11 +9,11 @@
 #   warm    compiles MuJoCo Warp's kernels for each physics setting of VARIANTS, all at once in parallel
 #           processes on a tiny batch, so that later phases load them instead of compiling one setting after
 #           another. VARIANTS is a ';'-separated list of NAME:FLAGS, FLAGS being `myodex bench` physics flags
-#           (default "preset:--ccd-iterations 16", the gpu preset's physics), e.g.
-#           VARIANTS="preset:--ccd-iterations 16;bd128:--ccd-iterations 16 --ccd-block-dim 128;preset:--ccd-iterations 16";
+#           (default "preset:$PRESET", PRESET being the gpu preset's physics flags below), e.g.
+#           VARIANTS="preset:$PRESET;bd128:$PRESET --ccd-block-dim 128;preset:$PRESET";
 #           WARM_VARIANTS, when set, replaces VARIANTS here (to compile as well what only a parity check runs,
 #           e.g. "model:" for the model's own physics)
-#   physics the gpu preset's physics (grouped worlds, buffers 64 / 480) at PHYSICS_ENVS worlds (default 32768,
+#   physics grouped worlds and the gpu preset's buffers (64 / 480) at PHYSICS_ENVS worlds (default 32768,
 #           episode resets, env and raw physics) under each setting of VARIANTS in turn; name the baseline
 #           first and last to see the drift of the machine between runs
 #   sweep   pretrain14 at 8192 worlds, env and raw physics: interleaved or grouped worlds, ccd_iterations 35 or CCD
@@ -30,6 +30,7 @@
 #   bench   one `myodex bench` run with BENCH_ARGS, written to bench_BENCH_NAME.json
 #   ppo     the PPO machinery alone on synthetic rollouts (scripts/ppo_update_bench.py at PPO_ENVS worlds); it
 #           compiles nothing, so it can run first
+# Of the training run only its latest.pt comes back with the metrics, not the numbered checkpoints.
 # Every JSON file and log lands in OUT/results (tarred to OUT/results.tgz after each phase, so a run cut short
 # still returns what it finished). The kernel cache is kept in .warp-cache, so later calls on the same machine
 # skip the compilation.
@@ -40,9 +41,11 @@ res=$out/results
 mkdir -p "$res"
 export MYODEX_WARP_CACHE=$PWD/.device-cache PYTHONUNBUFFERED=1 WARP_CACHE_PATH=$PWD/.warp-cache
 CCD=${CCD:-16}
+# The gpu preset's physics (myodex_warp/training/config.py) as `myodex bench` flags.
+PRESET="--ccd-iterations 16 --njmax 480 --no-multiccd --multiccd-objects wineglass scissors --multiccd-njmax 960"
 PARITY_ARGS=${PARITY_ARGS:---ccd-iterations $CCD}
-IFS=';' read -ra variants <<< "${VARIANTS:-preset:--ccd-iterations 16}"
-IFS=';' read -ra warm_variants <<< "${WARM_VARIANTS:-${VARIANTS:-preset:--ccd-iterations 16}}"
+IFS=';' read -ra variants <<< "${VARIANTS:-preset:$PRESET}"
+IFS=';' read -ra warm_variants <<< "${WARM_VARIANTS:-${VARIANTS:-preset:$PRESET}}"
 B="python -m myodex_warp bench --device cuda"
 log() { echo "== $(date -u +%H:%M:%S) $*" | tee -a "$res/log.txt"; }
 pack() { tar czf "$out/results.tgz" -C "$res" .; }
@@ -98,10 +101,10 @@ for phase in "$@"; do
       log "iterations whose physics buffers overflowed: $(grep -c '"overflowed": true' "$root/prior/metrics.jsonl")"
       ckpt=$root/prior/latest.pt
       [ -f "$ckpt" ] && [ -z "${TRAIN_TIMEOUT:-}" ] && parity "$ckpt"
-      # Only the metrics and the resolved config travel back; a TRAIN_ROOT in the checkout keeps the checkpoints
-      # on the machine, for a later call to resume.
+      # The metrics, the resolved config and the latest checkpoint travel back (the policy outlives the machine);
+      # a TRAIN_ROOT in the checkout keeps every checkpoint on the machine, for a later call to resume.
       [ "$root" != "$res/runs" ] && mkdir -p "$res/runs" && cp -r "$root/prior" "$res/runs/"
-      find "$res/runs" -name "*.pt" -delete 2>/dev/null ;;
+      find "$res/runs" -name "model_*.pt" -delete 2>/dev/null ;;
     parity)
       parity "${PARITY_CKPT:?set PARITY_CKPT}" ;;
     profile)

@@ -92,16 +92,23 @@ def test_multiccd_reaches_the_cuda_kernels(multiccd, ncon):
   task = load_task("wineglass-drink2")
   d = mujoco.MjData(reference)
   d.qpos[:] = task.qpos_init
-  mujoco.mj_step(reference, d, nstep=10)
+  counts = []
+  for _ in range(10):
+    mujoco.mj_step(reference, d)
+    counts.append(d.ncon)
   assert d.ncon == ncon
   physics = WarpPhysics(mixed, "cuda", PhysicsCfg(ccd_iterations=16, multiccd=multiccd))
   qpos = torch.tensor(task.qpos_init, dtype=torch.float32, device="cuda").expand(nworld, -1)
   physics.set_state(torch.ones(nworld, dtype=torch.bool, device="cuda"), qpos, torch.zeros_like(qpos))
   physics.step()
-  # overflow() reads and clears the counters, so it is read once. ncon_max counts the contacts of all worlds;
-  # float32 may see a contact at the margin come or go per world.
+  # overflow() reads and clears the peaks, so it is read once. ncon_max counts the contacts of all worlds in
+  # the busiest physics step, the first from the pre-grasp; float32 may see a contact at the margin come or go
+  # per world.
   total = physics.overflow().ncon_max
-  assert abs(total - nworld * ncon) <= nworld, (total, ncon)
+  assert abs(total - nworld * max(counts)) <= nworld, (total, counts)
+  # The first step ran eagerly and captured the graph; the next runs the graph, peaks included.
+  physics.step()
+  assert physics.overflow().nefc_max > 0
 
 
 def test_the_captured_step_skips_the_unused_kernels_alone():

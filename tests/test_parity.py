@@ -102,17 +102,35 @@ def test_document_keys(same_setting):
   assert doc["episodes"] == 1 and doc["episode_length"] == EPISODE_LENGTH and doc["seeds"] == list(SEEDS)
   assert set(doc["settings"]) == {"baseline", "candidate"}
   for setting in doc["settings"].values():
-    assert set(setting) == {"ccd_iterations", "multiccd", "multiccd_objects", "seconds", "runs"} and setting["seconds"] > 0
+    assert set(setting) == {"ccd_iterations", "multiccd", "multiccd_objects", "njmax", "seconds", "runs"} and setting["seconds"] > 0
     assert setting["ccd_iterations"] == 35 and setting["multiccd"] is True and setting["multiccd_objects"] == []
+    # The prior's run kept PhysicsCfg's 600 rows a world.
+    assert setting["njmax"] == 600
     for run in setting["runs"]:
-      assert set(run) == {"seed", "seconds", "overflowed", "tasks", "mean"} and set(run["mean"]) == set(METRICS)
+      assert set(run) == {"seed", "seconds", "overflowed", "buffers", "tasks", "mean"} and set(run["mean"]) == set(METRICS)
       assert run["overflowed"] is False
+      # The hand rests against joint limits, so its worlds have constraint rows, within the buffer.
+      assert set(run["buffers"]) == {"ncon_max", "nefc_max", "ncollision_max"} and 0 < run["buffers"]["nefc_max"] <= 600
       assert set(run["tasks"]) == set(TASKS)
       assert all(set(row) == {*METRICS, "episodes"} and row["episodes"] >= 1 for row in run["tasks"].values())
   assert set(doc["metrics"]) == set(doc["task_metrics"]) == set(METRICS)
   assert all(list(rows) == list(TASKS) for rows in doc["task_metrics"].values())
   for row in [*doc["metrics"].values(), *(row for rows in doc["task_metrics"].values() for row in rows.values())]:
     assert set(row) == {"baseline", "candidate", "diff", "se", "within_noise"}
+
+
+@pytest.mark.parametrize(("multiccd_njmax", "rows"), [(None, 480), (960, 960), (300, 480)])
+def test_both_settings_size_every_worlds_rows_as_the_runs_largest(multiccd_njmax, rows):
+  from myodex_warp.bench.parity import ParityArgs, physics_overrides
+  from myodex_warp.sim.physics import PhysicsCfg
+
+  args = ParityArgs(checkpoint="c.pt", ccd_iterations=16, multiccd=False, multiccd_objects=("wineglass",))
+  trained = PhysicsCfg(njmax=480, multiccd=False, multiccd_objects=("scissors",), multiccd_njmax=multiccd_njmax)
+  overrides = physics_overrides(args, trained)
+  assert overrides["baseline"] == {"ccd_iterations": None, "multiccd": True, "multiccd_objects": (), "njmax": rows, "multiccd_njmax": None}
+  assert overrides["candidate"] == {
+    "ccd_iterations": 16, "multiccd": False, "multiccd_objects": ("wineglass",), "njmax": rows, "multiccd_njmax": None,
+  }  # fmt: skip
 
 
 def test_command_line_compares_the_model_default_with_a_candidate(prior, tmp_path, capsys):

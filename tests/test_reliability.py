@@ -285,6 +285,53 @@ def test_tiny_contact_buffers_are_reported():
     overflow = physics.overflow()
   assert overflow.overflowed
   assert any("physics.nconmax (now 2 per world)" in m and "physics.njmax (now 10)" in m for m in overflow.messages)
+  assert overflow.nefc_max > 10 and f"the busiest world needed {overflow.nefc_max} constraint rows" in overflow.messages[0]
+
+
+def test_warp_reports_the_busiest_physics_step_since_the_last_report():
+  # An airplane's and a wineglass's world, one control step of seeded controls from their pre-grasps. The
+  # reference steps the same state one physics step at a time and reads MuJoCo Warp's counters after each;
+  # Warp's CPU device computes both alike to the last bit.
+  mixed = mixed_lib.build_mixed(("airplane", "wineglass"), np.array([0, 1]))
+  qpos, ctrl = _two_object_state(mixed)
+  cfg = PhysicsCfg(backend="warp")
+  reference = _stepped(WarpPhysics(mixed, "cpu", cfg), qpos, ctrl[:0])
+  reference.ctrl.copy_(ctrl[0])
+  counts = []
+  for _ in range(cfg.nsubstep):
+    mujoco_warp.step(reference.m, reference.d)
+    counts.append([int(reference.d.ncollision.numpy()[0]), int(reference.d.nacon.numpy()[0]), *reference.d.nefc.numpy()])
+  counts = np.array(counts)
+  peaks = counts.max(axis=0)
+  # The first physics step from the pre-grasps has the most contacts, so the last step's counters fall short.
+  assert peaks[1] > counts[-1, 1]
+  physics = _stepped(WarpPhysics(mixed, "cpu", cfg), qpos, ctrl[:1])
+  np.testing.assert_array_equal(physics._peaks[2].numpy(), peaks[2:])
+  report = physics.overflow()
+  assert (report.ncollision_max, report.ncon_max, report.nefc_max) == (peaks[0], peaks[1], peaks[2:].max())
+  assert report.counts() == {"ncon_max": peaks[1], "nefc_max": peaks[2:].max(), "ncollision_max": peaks[0]}
+  # A report clears the peaks: the next one covers only the steps after it.
+  assert physics.overflow().counts() == {"ncon_max": 0, "nefc_max": 0, "ncollision_max": 0}
+
+
+def test_an_overflowing_group_is_named_with_the_option_that_sizes_its_rows():
+  mixed = mixed_lib.build_mixed(("airplane", "wineglass"), np.array([0, 1, 0, 1, 0]))
+  qpos, ctrl = _two_object_state(mixed)
+  cfg = PhysicsCfg(backend="warp", multiccd=False, multiccd_objects=("wineglass",), multiccd_njmax=10)
+  grouped = make_physics(mixed, "cpu", cfg)
+  assert [g.d.njmax for g in grouped.groups] == [600, 10]
+  with pytest.warns(UserWarning, match=r"in the worlds of wineglass \(NEFC\)"):
+    report = _stepped(grouped, qpos, ctrl[:1]).overflow()
+  assert report.overflowed and list(report.groups) == ["one_contact", "multiccd_objects"]
+  one, several = report.groups.values()
+  assert not one.overflowed and several.overflowed and one.messages == [] and report.messages == several.messages
+  # The counters go on past the buffer, so the report says how many rows the glass's worlds needed.
+  assert several.nefc_max > 10 and "physics.multiccd_njmax (now 10)" in several.messages[0]
+  assert f"the busiest world needed {several.nefc_max} constraint rows" in several.messages[0]
+  assert report.nefc_max == max(one.nefc_max, several.nefc_max) and report.ncon_max == one.ncon_max + several.ncon_max
+  counts = report.counts()
+  assert counts["groups"]["multiccd_objects"] == {**several.counts(), "overflowed": True}
+  assert counts["groups"]["one_contact"]["overflowed"] is False
 
 
 def test_buffers_sized_from_the_measured_maxima_do_not_overflow():
@@ -310,19 +357,24 @@ def test_ccd_block_dim_reaches_mujoco_warp_and_leaves_the_physics_alone():
   assert torch.equal(default.qpos, wide.qpos) and torch.equal(default.qvel, wide.qvel)
 
 
-@pytest.mark.parametrize(("multiccd", "ncon"), [(True, 43), (False, 25)])
-def test_multiccd_reaches_both_backends(multiccd, ncon):
+@pytest.mark.parametrize(("multiccd", "ncon", "ncon_peak"), [(True, 43, 46), (False, 25, 26)])
+def test_multiccd_reaches_both_backends(multiccd, ncon, ncon_peak):
   model = mixed_lib.world_models(mixed_lib.build_mixed(("wineglass",), np.zeros(1, dtype=int)), multiccd=multiccd)[0]
   assert bool(model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MULTICCD) is not multiccd
   task = scene.load_task("wineglass-drink2")
   d = mujoco.MjData(model)
   d.qpos[:] = task.qpos_init
-  mujoco.mj_step(model, d, nstep=10)
+  counts = []
+  for _ in range(10):
+    mujoco.mj_step(model, d)
+    counts.append((d.ncon, d.nefc))
   # Plain MuJoCo C: the glass's pieces resting on the table give several contacts a pair only with multiccd.
-  assert d.ncon == ncon
-  assert _wineglass_physics(PhysicsCfg(backend="mujoco", multiccd=multiccd))[0].overflow().ncon_max == ncon
+  # The first physics step from the pre-grasp has the most; the backends report that peak, not the last step's.
+  assert counts[-1][0] == ncon and max(c for c, _ in counts) == counts[0][0] == ncon_peak
+  measured = _wineglass_physics(PhysicsCfg(backend="mujoco", multiccd=multiccd))[0].overflow()
+  assert (measured.ncon_max, measured.nefc_max) == (ncon_peak, max(r for _, r in counts))
   # MuJoCo Warp in float32 may see a contact at the margin come or go.
-  assert abs(_wineglass_physics(PhysicsCfg(backend="warp", multiccd=multiccd))[0].overflow().ncon_max - ncon) <= 1
+  assert abs(_wineglass_physics(PhysicsCfg(backend="warp", multiccd=multiccd))[0].overflow().ncon_max - ncon_peak) <= 1
 
 
 @pytest.mark.parametrize("block_dim", [0, 48, 512])
@@ -407,12 +459,26 @@ def test_one_world_of_an_object_keeps_its_own_geoms_in_a_group():
 
 @pytest.mark.parametrize(("objects", "multiccd"), [(("airplane",), False), (("wineglass",), True)])
 def test_a_batch_of_one_contact_model_steps_as_one_warp_physics(objects, multiccd):
-  # Tasks without the named objects (a fine-tuning split, say) or with them alone need no groups.
+  # Tasks without the named objects (a fine-tuning split, say) or with them alone need no groups; only worlds
+  # with several contacts per pair get multiccd_njmax's rows.
   mixed = mixed_lib.build_mixed(objects, np.zeros(2, dtype=int))
-  physics = make_physics(mixed, "cpu", PhysicsCfg(backend="warp", multiccd=False, multiccd_objects=("wineglass",)))
+  cfg = PhysicsCfg(backend="warp", njmax=480, multiccd=False, multiccd_objects=("wineglass",), multiccd_njmax=960)
+  physics = make_physics(mixed, "cpu", cfg)
   assert isinstance(physics, WarpPhysics) and physics.cfg.multiccd is multiccd and physics.cfg.multiccd_objects == ()
   off = bool(physics.model_host.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MULTICCD)
   assert off is not multiccd
+  assert physics.d.njmax == (960 if multiccd else 480) and physics.cfg.multiccd_njmax is None
+
+
+def test_with_multiccd_on_every_world_has_several_contacts_and_multiccd_njmax_rows():
+  # Turning multiccd on over a config that names objects (the gpu preset's) gives every object several contacts.
+  mixed = mixed_lib.build_mixed(("airplane", "wineglass"), np.array([0, 1]))
+  cfg = PhysicsCfg(backend="warp", njmax=480, multiccd=True, multiccd_objects=("wineglass",), multiccd_njmax=960)
+  physics = make_physics(mixed, "cpu", cfg)
+  assert isinstance(physics, WarpPhysics) and physics.d.njmax == 960 and physics.njmax_option == "multiccd_njmax"
+  assert not physics.model_host.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MULTICCD
+  models = MujocoPhysics(mixed, "cpu", dataclasses.replace(cfg, backend="mujoco", nthread=1))._models
+  assert not any(m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MULTICCD for m in models)
 
 
 def test_the_worlds_of_every_multiccd_object_step_in_one_group(monkeypatch):
@@ -420,11 +486,18 @@ def test_the_worlds_of_every_multiccd_object_step_in_one_group(monkeypatch):
   # read from the arguments that GroupedPhysics would get, so no model is compiled.
   mixed = mixed_lib.build_mixed(("airplane", "scissors", "wineglass"), np.array([0, 1, 2, 0, 2, 1]))
   monkeypatch.setattr(physics_lib, "GroupedPhysics", lambda mixed, device, groups: groups)
-  cfg = PhysicsCfg(backend="warp", ccd_iterations=16, multiccd=False, multiccd_objects=("wineglass", "scissors"))
-  (one_worlds, one), (several_worlds, several) = make_physics(mixed, "cpu", cfg)
-  assert one_worlds.tolist() == [0, 3] and several_worlds.tolist() == [1, 2, 4, 5]
-  assert (one.multiccd, several.multiccd) == (False, True) and one.multiccd_objects == several.multiccd_objects == ()
-  assert one.ccd_iterations == several.ccd_iterations == 16
+  cfg = PhysicsCfg(backend="warp", ccd_iterations=16, njmax=480, multiccd=False, multiccd_objects=("wineglass", "scissors"))
+  for multiccd_njmax, rows in ((None, 480), (960, 960)):
+    groups = make_physics(mixed, "cpu", dataclasses.replace(cfg, multiccd_njmax=multiccd_njmax))
+    assert list(groups) == ["one_contact", "multiccd_objects"]
+    (one_worlds, one, one_kwargs), (several_worlds, several, several_kwargs) = groups.values()
+    assert one_worlds.tolist() == [0, 3] and several_worlds.tolist() == [1, 2, 4, 5]
+    assert (one.multiccd, several.multiccd) == (False, True) and one.multiccd_objects == several.multiccd_objects == ()
+    assert one.ccd_iterations == several.ccd_iterations == 16
+    # Only the several-contact worlds get multiccd_njmax's rows, and their overflow messages name that option.
+    assert (one.njmax, several.njmax) == (480, rows) and one.multiccd_njmax is several.multiccd_njmax is None
+    assert one_kwargs == {"label": "with one contact per pair"}
+    assert several_kwargs == {"label": "of wineglass, scissors", "njmax_option": "multiccd_njmax" if multiccd_njmax else "njmax"}
 
 
 def test_each_group_keeps_the_whole_batchs_contact_buffer():
@@ -463,7 +536,8 @@ def test_mujoco_c_sets_multiccd_per_object():
   ("cfg", "message"),
   [
     (PhysicsCfg(multiccd=False, multiccd_objects=("wineglas",)), r"unknown objects \['wineglas'\]; accepted: airplane, .*wineglass"),
-    (PhysicsCfg(multiccd_objects=("wineglass",)), r"multiccd is on, so every object has them; set physics.multiccd to False"),
+    (PhysicsCfg(multiccd=False, multiccd_objects=("wineglass",), multiccd_njmax=0), r"multiccd_njmax is 0; give at least 1"),
+    (PhysicsCfg(multiccd=False, multiccd_njmax=960), r"multiccd_njmax is 960, but with multiccd off no multiccd_objects name"),
   ],
 )
 def test_bad_multiccd_objects_are_named(cfg, message):
@@ -475,5 +549,5 @@ def test_bad_multiccd_objects_are_named(cfg, message):
 
 def test_one_warp_physics_refuses_two_contact_models():
   mixed = mixed_lib.build_mixed(("airplane", "wineglass"), np.array([0, 1]))
-  with pytest.raises(MyoDexError, match=r"cannot keep multiccd for \['wineglass'\]; build the physics with make_physics"):
+  with pytest.raises(MyoDexError, match=r"cannot take multiccd_objects \['wineglass'\] or multiccd_njmax None; build the physics with make_physics"):
     WarpPhysics(mixed, "cpu", PhysicsCfg(backend="warp", multiccd=False, multiccd_objects=("wineglass",)))

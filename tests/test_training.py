@@ -23,7 +23,7 @@ from myodex_warp.training.distill import DistillCfg, distill
 from myodex_warp.training.evaluate import evaluate
 from tiny_runs import ROOT, SAMPLES, TASKS, script, tiny_args
 
-METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "collect_s", "update_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "overflowed", "tasks"}
+METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "collect_s", "update_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "overflowed", "buffers", "tasks"}
 
 
 @pytest.fixture(scope="module")
@@ -39,11 +39,35 @@ def test_presets_map_table_a1():
   assert paper.ppo.init_noise_std == pytest.approx(math.exp(-1.6), abs=2e-3)
   assert samples_per_iteration(gpu_preset(TASKS)) == 4096 * 24
   assert cpu_preset(TASKS).ppo is not cpu_preset(TASKS).ppo
+  # The physics whose parity docs/performance.md records: one contact a pair but for two objects, whose worlds
+  # get more constraint rows.
+  physics = gpu_preset(TASKS).env.physics
+  assert (physics.ccd_iterations, physics.multiccd, physics.multiccd_objects) == (16, False, ("wineglass", "scissors"))
+  assert (physics.nconmax, physics.njmax, physics.multiccd_njmax) == (64, 480, 960)
+
+
+def test_buffer_counts_become_one_tensorboard_scalar_each_and_per_group():
+  counts = {
+    "ncon_max": 30, "nefc_max": 700, "ncollision_max": 50,
+    "groups": {
+      "one_contact": {"ncon_max": 20, "nefc_max": 400, "ncollision_max": 35, "overflowed": False},
+      "multiccd_objects": {"ncon_max": 10, "nefc_max": 700, "ncollision_max": 15, "overflowed": True},
+    },
+  }  # fmt: skip
+  assert runner_lib._buffer_scalars(counts) == [
+    ("Physics/ncon_max", 30), ("Physics/nefc_max", 700), ("Physics/ncollision_max", 50),
+    ("Physics/one_contact/ncon_max", 20), ("Physics/one_contact/nefc_max", 400), ("Physics/one_contact/ncollision_max", 35),
+    ("Physics/multiccd_objects/ncon_max", 10), ("Physics/multiccd_objects/nefc_max", 700),
+    ("Physics/multiccd_objects/ncollision_max", 15),
+  ]  # fmt: skip
 
 
 def test_cli_overrides_and_errors():
   cfg = parse_cli(TASKS, "prior", ["--preset", "paper", "--env.num-envs", "4096", "--device", "cuda"])
   assert cfg.env.num_envs == 4096 and cfg.device == "cuda" and cfg.ppo.learning_rate == 1e-5
+  argv = ["--preset", "gpu", "--env.physics.multiccd-njmax", "1200", "--env.physics.multiccd-objects", "wineglass"]
+  cfg = parse_cli(TASKS, "prior", argv)
+  assert cfg.env.physics.multiccd_njmax == 1200 and cfg.env.physics.multiccd_objects == ("wineglass",)
   with pytest.raises(MyoDexError, match="preset 'fast'.*cpu, gpu, paper"):
     parse_cli(TASKS, "prior", ["--preset", "fast"])
   too_many = cpu_preset(TASKS)
@@ -101,6 +125,8 @@ def test_multitask_writes_run_and_resumes(prior, runs):
     assert abs(SAMPLES / (r["collect_s"] + r["update_s"]) - r["samples_per_s"]) < 0.01 * r["samples_per_s"]
   assert abs(sum(r["collect_s"] + r["update_s"] for r in records) - records[-1]["wall_time"]) < 0.01
   assert [r["overflowed"] for r in records] == [False, False]
+  # MuJoCo C's busiest world of each iteration: the hand rests against joint limits, so it has rows.
+  assert all(set(r["buffers"]) == {"ncon_max", "nefc_max", "ncollision_max"} and r["buffers"]["nefc_max"] > 0 for r in records)
   assert set(records[-1]["tasks"]) <= set(TASKS)
   data = runner_lib.load_checkpoint(run_dir / "latest.pt")
   assert data["iter"] == 2 and (data["infos"]["iteration"], data["infos"]["samples"]) == (2, 2 * SAMPLES)

@@ -16,8 +16,9 @@ holds when all three are and no physics buffer overflowed under either setting: 
 constraint rows, so those metrics say nothing of the setting (`overflowed`, per setting and per run). The
 document (`"format": "myodex-parity/2"`) also holds every run's per-task metrics, the same comparison for each
 metric of each task (`task_metrics[metric][task]`; the verdict reads only the means over tasks, but a setting
-that moves one object shows there first) and the wall-clock seconds of each setting. Format 1 had the per-task
-comparison of success alone, as `task_success`.
+that moves one object shows there first), the wall-clock seconds of each setting, its constraint rows a world
+(`njmax`: both settings get the larger of the checkpoint's `njmax` and `multiccd_njmax`) and each run's buffer
+peaks (`buffers`). Format 1 had the per-task comparison of success alone, as `task_success`.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from myodex_warp.envs.config import EnvCfg
 from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.files import atomic_write_text
+from myodex_warp.sim.physics import PhysicsCfg
 from myodex_warp.tasks import registry
 from myodex_warp.training.evaluate import load_policy, run_episodes
 from myodex_warp.training.runner import env_cfg_from_infos, load_checkpoint
@@ -80,12 +82,28 @@ class ParityArgs:
   """JSON output (default: parity_<candidate>.json beside the checkpoint, e.g. parity_ccd12_nomulticcd.json)."""
 
 
-def physics_overrides(args: ParityArgs) -> dict[str, dict]:
+def physics_overrides(args: ParityArgs, physics: PhysicsCfg) -> dict[str, dict]:
   """The physics overrides of each setting: `ccd_iterations` (None: the model's own), `multiccd` and the
-  objects that keep it (the candidate's alone)."""
+  objects that keep it (the candidate's alone), and every world's constraint rows.
+
+  `physics` is the checkpoint's. Its run may have sized the rows of its several-contact worlds apart
+  (`multiccd_njmax`); here every world of both settings gets the larger of its two sizes, so that neither
+  setting overflows where the run did not. The buffers' sizes change no physics while nothing overflows.
+  """
+  rows = {"njmax": max(physics.njmax, physics.multiccd_njmax or 0), "multiccd_njmax": None}
   return {
-    "baseline": {"ccd_iterations": args.baseline_ccd_iterations, "multiccd": args.baseline_multiccd, "multiccd_objects": ()},
-    "candidate": {"ccd_iterations": args.ccd_iterations, "multiccd": args.multiccd, "multiccd_objects": tuple(args.multiccd_objects)},
+    "baseline": {
+      "ccd_iterations": args.baseline_ccd_iterations,
+      "multiccd": args.baseline_multiccd,
+      "multiccd_objects": (),
+      **rows,
+    },
+    "candidate": {
+      "ccd_iterations": args.ccd_iterations,
+      "multiccd": args.multiccd,
+      "multiccd_objects": tuple(args.multiccd_objects),
+      **rows,
+    },
   }
 
 
@@ -169,7 +187,7 @@ def parity(args: ParityArgs) -> dict:
   # The environment's observation-noise generator is not reseeded per run, so only a run without noise is
   # fixed by its seed alone; no noise is also the default level of `myodex eval`.
   cfg = dataclasses.replace(cfg, observations=dataclasses.replace(cfg.observations, noise_mm=0.0))
-  requested = physics_overrides(args)
+  requested = physics_overrides(args, cfg.physics)
   # One environment per setting serves every seed: `run_episodes` resets every world.
   envs = {setting: make_env(cfg, requested[setting]) for setting in SETTINGS}
   actor = load_policy(data, envs["baseline"], str(checkpoint))
@@ -183,11 +201,12 @@ def parity(args: ParityArgs) -> dict:
       start = time.perf_counter()
       metrics = run_episodes(envs[setting], actor, stochastic=True)
       seconds = time.perf_counter() - start
-      # Read after every run, as it clears the flags: each run is marked by its own overflows.
-      overflowed = envs[setting].physics.overflow().overflowed
+      # Read after every run, as it clears the flags and peaks: each run is marked by its own overflows.
+      overflow = envs[setting].physics.overflow()
       tasks = task_rows(metrics, names)
       mean = {key: statistics.fmean(row[key] for row in tasks.values()) for key in METRICS}
-      runs[setting].append({"seed": seed, "seconds": seconds, "overflowed": overflowed, "tasks": tasks, "mean": mean})
+      run = {"seed": seed, "seconds": seconds, "overflowed": overflow.overflowed, "buffers": overflow.counts()}
+      runs[setting].append({**run, "tasks": tasks, "mean": mean})
   metrics, task_metrics = summarise(runs, names)
   overflowed = {setting: any(run["overflowed"] for run in runs[setting]) for setting in SETTINGS}
   env = envs["baseline"]
@@ -206,6 +225,7 @@ def parity(args: ParityArgs) -> dict:
         "ccd_iterations": requested[setting]["ccd_iterations"] or model_ccd,
         "multiccd": requested[setting]["multiccd"],
         "multiccd_objects": list(requested[setting]["multiccd_objects"]),
+        "njmax": requested[setting]["njmax"],
         "seconds": sum(run["seconds"] for run in runs[setting]),
         "runs": runs[setting],
       }

@@ -79,6 +79,8 @@ class BenchArgs:
   """Several contacts per touching convex pair (`PhysicsCfg.multiccd`) for env, raw, training and rollout alike."""
   multiccd_objects: tuple[str, ...] = ()
   """With `--no-multiccd`, the objects that keep several contacts per pair (`PhysicsCfg.multiccd_objects`)."""
+  multiccd_njmax: int | None = None
+  """Constraint rows per world of the worlds of `multiccd_objects` (`PhysicsCfg.multiccd_njmax`; None: `njmax`)."""
   skip_unused_kernels: bool = True
   """`PhysicsCfg.skip_unused_kernels` for env, raw and training: `--no-skip-unused-kernels` times MuJoCo Warp's
   whole step, the work that no step of MyoHand uses included."""
@@ -119,6 +121,7 @@ def _physics_cfg(backend: str, args: BenchArgs) -> PhysicsCfg:
     ccd_block_dim=args.ccd_block_dim,
     multiccd=args.multiccd,
     multiccd_objects=tuple(args.multiccd_objects),
+    multiccd_njmax=args.multiccd_njmax,
     skip_unused_kernels=args.skip_unused_kernels,
   )
 

@@ -172,7 +172,8 @@ def main(args: TrainProfileArgs) -> dict:
     "mean": mean,
     "samples_per_s": n / mean["wall_s"],
     "collect_env_steps_per_s": n / mean["env"],
-    # The last step's buffer usage, to size nconmax and njmax from the states a policy visits.
+    # The most the iterations' physics steps (the warm-up's too) needed, to size nconmax and njmax from the states
+    # a policy visits.
     "ncon_max": usage.ncon_max,
     "nefc_max": usage.nefc_max,
     "overflow": usage.messages,
@@ -206,7 +207,7 @@ def _print(result: dict) -> None:
         f"startup {result['startup_s']:.1f} s, warm-up iteration {result['warmup_iteration_s']:.1f} s")
   for phase in PHASES:
     print(f"  {phase:<8} {mean[phase]:8.3f} s  {mean[phase] / mean['wall_s']:6.1%}")
-  print(f"  env under the policy: {result['collect_env_steps_per_s']:,.0f} ctrl/s; last step: {result['ncon_max']} contacts "
+  print(f"  env under the policy: {result['collect_env_steps_per_s']:,.0f} ctrl/s; busiest step: {result['ncon_max']} contacts "
         f"(MuJoCo Warp: all worlds), {result['nefc_max']} constraint rows in the busiest world")
   if "random_env_steps_per_s" in result:
     print(f"  env under random actions: {result['random_env_steps_per_s']:,.0f} ctrl/s")

@@ -71,7 +71,13 @@ class PhysicsCfg:
   """With `multiccd` off, the objects whose worlds keep several contacts per pair, e.g. `wineglass`: its flat
   base rests on the table 7-9 mm elsewhere with one contact per pair (docs/performance.md). MuJoCo Warp sets
   the contact model for a whole model, so these worlds then step as a model of their own beside the others
-  (`GroupedPhysics`); MuJoCo C sets it per world."""
+  (`GroupedPhysics`); MuJoCo C sets it per world. With `multiccd` on every object has several, so they change
+  nothing."""
+  multiccd_njmax: int | None = None
+  """Constraint rows per world of the worlds with several contacts per pair on MuJoCo Warp (None: `njmax`):
+  those of `multiccd_objects`, or every world with `multiccd` on. Several contacts per pair give their grasps
+  more rows than one does, and a buffer of rows costs time whether filled or not: `njmax` 960 for all 32000
+  worlds of pretrain14 ran 3.9 % slower than 480, so only these worlds get the larger one (docs/performance.md)."""
   ccd_block_dim: int | None = None
   """Threads per block of MuJoCo Warp's convex-collision kernels (MuJoCo Warp's `block_dim.convex_ccd`, 64
   when None): a multiple of 32 from 32 to 256. It changes only how the GPU schedules GJK/EPA, not physics; 32
@@ -98,18 +104,21 @@ TENSORS = ("qpos", "qvel", "act", "ctrl", "actuator_force", "xipos", "ximat", "t
 
 
 def check_multiccd_objects(cfg: PhysicsCfg) -> None:
-  """Checks `PhysicsCfg.multiccd_objects`: known objects, and only with multiccd off, where they mean something."""
+  """Checks `PhysicsCfg.multiccd_objects` (known objects) and `multiccd_njmax` (at least 1, and some worlds with
+  several contacts per pair to size)."""
   from myodex_warp.tasks import registry
 
   known = registry.objects(registry.all_tasks())
   unknown = [o for o in cfg.multiccd_objects if o not in known]
   if unknown:
     raise MyoDexError(f"multiccd_objects names unknown objects {unknown}; accepted: {', '.join(sorted(known))}")
-  if cfg.multiccd and cfg.multiccd_objects:
+  if cfg.multiccd_njmax is not None and cfg.multiccd_njmax < 1:
+    raise MyoDexError(f"multiccd_njmax is {cfg.multiccd_njmax}; give at least 1 row per world, or None for njmax")
+  if cfg.multiccd_njmax is not None and not (cfg.multiccd or cfg.multiccd_objects):
     raise MyoDexError(
-      f"multiccd_objects {list(cfg.multiccd_objects)} keep several contacts per pair while multiccd is off, but "
-      "multiccd is on, so every object has them; set physics.multiccd to False (--env.physics.no-multiccd on the "
-      "training scripts) or leave multiccd_objects empty"
+      f"multiccd_njmax is {cfg.multiccd_njmax}, but with multiccd off no multiccd_objects name the worlds it sizes; "
+      "name them (--env.physics.multiccd-objects wineglass on the training scripts) or leave multiccd_njmax unset "
+      "and size every world's rows with njmax"
     )
 
 
@@ -151,44 +160,71 @@ def check_device(device: str) -> str:
 
 @dataclass
 class Overflow:
-  """Buffer usage of the last physics step and whether any buffer overflowed since the last report.
+  """The most the buffers were asked to hold over the physics steps since the last report, and whether any
+  buffer overflowed meanwhile.
 
-  Buffers are sized from these counts (docs/reliability.md): MuJoCo Warp's contacts share one buffer of
-  `nconmax × nworld` slots, so `ncon_max` is its total over the worlds, while MuJoCo C reports its busiest world;
-  constraint rows are per world on both backends.
+  Buffers are sized from these counts (docs/reliability.md). They are what the steps needed, beyond the buffers
+  too where one overflowed. MuJoCo Warp's contacts and broadphase pairs share buffers of `nconmax × nworld`
+  slots, so `ncon_max` and `ncollision_max` are totals over the worlds, while MuJoCo C reports its busiest
+  world's contacts; constraint rows are per world on both backends.
   """
 
   ncon_max: int = 0
-  """Contacts: MuJoCo Warp's total over all worlds, MuJoCo C's most in one world."""
+  """Contacts: MuJoCo Warp's total over all worlds in its busiest step, MuJoCo C's most in one world."""
   nefc_max: int = 0
   """Constraint rows of the busiest world."""
+  ncollision_max: int = 0
+  """MuJoCo Warp's broadphase pairs, the total over all worlds in its busiest step (0 on MuJoCo C)."""
   overflowed: bool = False
   messages: list[str] = field(default_factory=list)
+  groups: dict[str, Overflow] = field(default_factory=dict)
+  """A `GroupedPhysics`'s report of each group of worlds, by the group's name; empty for one model."""
+
+  def counts(self) -> dict:
+    """The counts as a JSON-ready dict, with each group's own under `groups` where the worlds step in groups."""
+    out = {"ncon_max": self.ncon_max, "nefc_max": self.nefc_max, "ncollision_max": self.ncollision_max}
+    if self.groups:
+      out["groups"] = {name: {**group.counts(), "overflowed": group.overflowed} for name, group in self.groups.items()}
+    return out
 
 
 class WarpPhysics:
   """MuJoCo Warp over a mixed model; see the module docstring for the tensors it exposes.
 
   The worlds share one buffer of contacts and broadphase pairs, `naconmax` slots (None: `cfg.nconmax` for each
-  world); a group of a larger batch passes the whole batch's (see `GroupedPhysics`).
+  world); a group of a larger batch passes the whole batch's, and `label` (e.g. "of wineglass") and
+  `njmax_option` say in its overflow messages which worlds overflowed and which option sizes their constraint
+  rows (see `GroupedPhysics`).
   """
 
-  def __init__(self, mixed: MixedModel, device: str, cfg: PhysicsCfg, naconmax: int | None = None):
+  def __init__(
+    self,
+    mixed: MixedModel,
+    device: str,
+    cfg: PhysicsCfg,
+    naconmax: int | None = None,
+    label: str = "",
+    njmax_option: str = "njmax",
+  ):
     import mujoco_warp as mjw
     import warp as wp
 
-    from myodex_warp.sim import unused_kernels
+    from myodex_warp.sim import buffer_peaks, unused_kernels
 
     self._mjw = mjw
     self._wp = wp
+    self._buffer_peaks = buffer_peaks.buffer_peaks
     self.cfg = cfg
+    self.label = label
+    self.njmax_option = njmax_option
     self.device = device
     self.nworld = mixed.nworld
     check_ccd_block_dim(cfg.ccd_block_dim)
-    if cfg.multiccd_objects:
+    if cfg.multiccd_objects or cfg.multiccd_njmax is not None:
       raise MyoDexError(
-        f"one WarpPhysics steps one contact model, so it cannot keep multiccd for {list(cfg.multiccd_objects)}; "
-        "build the physics with make_physics, which steps those worlds as a group of their own"
+        f"one WarpPhysics steps one contact model with one size of constraint rows, so it cannot take "
+        f"multiccd_objects {list(cfg.multiccd_objects)} or multiccd_njmax {cfg.multiccd_njmax}; build the physics "
+        "with make_physics, which steps the worlds of several contacts per pair as a group of their own"
       )
     if cfg.compile_workers is not None and cfg.compile_workers < 1:
       raise MyoDexError(f"compile_workers is {cfg.compile_workers}; give at least 1, or None for one per CPU core")
@@ -211,6 +247,8 @@ class WarpPhysics:
       self.d = mjw.make_data(
         mixed.model, nworld=self.nworld, nconmax=cfg.nconmax, njmax=cfg.njmax, naconmax=naconmax, naccdmax=cfg.naccdmax
       )
+      # Broadphase pairs and contacts (1,) and constraint rows (nworld,): the most since the last report.
+      self._peaks = (wp.zeros(1, dtype=int), wp.zeros(1, dtype=int), wp.zeros(self.nworld, dtype=int))
       if cfg.compile_workers != 1:
         from myodex_warp.sim.compile import compile_kernels
 
@@ -220,8 +258,6 @@ class WarpPhysics:
     for name in TENSORS:
       setattr(self, name, view(getattr(self.d, name)))
     self._qacc_warmstart = view(self.d.qacc_warmstart)
-    self._nacon = view(self.d.nacon)
-    self._nefc = view(self.d.nefc)
     self._graph = None
     self._use_graph = cfg.graph and self._wp_device.is_cuda
 
@@ -229,6 +265,7 @@ class WarpPhysics:
     with self._skipping():
       for _ in range(self.cfg.nsubstep):
         self._mjw.step(self.m, self.d)
+        self._buffer_peaks(self.d, *self._peaks)
     # mj_step leaves the kinematics of the state before its last integration; refresh them so that the
     # task terms read the pose of the new qpos, as MyoSuite does after its mj_forward.
     self._mjw.kinematics(self.m, self.d)
@@ -267,7 +304,7 @@ class WarpPhysics:
       self._mjw.kinematics(self.m, self.d)
 
   def overflow(self) -> Overflow:
-    """Reads and clears MuJoCo Warp's per-world overflow bitmask and the buffer counters.
+    """Reads and clears MuJoCo Warp's per-world overflow bitmask and the peaks of the buffer counters.
 
     It synchronises with the device, so call it once per iteration, not per step. Reaching the solver's
     iteration limit is not an overflow and is ignored. An overflow is also issued as a warning, as
@@ -278,14 +315,20 @@ class WarpPhysics:
     flags = int(np.bitwise_or.reduce(self.d.overflow.numpy()))
     self.d.overflow.zero_()
     flags &= ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
-    out = Overflow(ncon_max=int(self._nacon.max().item()), nefc_max=int(self._nefc.max().item()))
+    ncollision, nacon, nefc = (int(peak.numpy().max()) for peak in self._peaks)
+    for peak in self._peaks:
+      peak.zero_()
+    out = Overflow(ncon_max=nacon, nefc_max=nefc, ncollision_max=ncollision)
     if flags:
       out.overflowed = True
       names = [f.name for f in OverflowType if f.value and f.value != OverflowType.ALL and flags & f.value]
+      where = f" in the worlds {self.label}" if self.label else ""
       out.messages.append(
-        f"MuJoCo Warp buffers overflowed ({', '.join(names)}): results are wrong; raise physics.nconmax "
-        f"(now {self.cfg.nconmax} per world), physics.njmax (now {self.cfg.njmax}) or physics.naccdmax "
-        "(on the training scripts --env.physics.nconmax and so on)"
+        f"MuJoCo Warp buffers overflowed{where} ({', '.join(names)}): results are wrong; since the last report the "
+        f"busiest world needed {nefc} constraint rows and the worlds together {nacon} contacts and {ncollision} "
+        f"broadphase pairs, of {self.d.naconmax} slots; raise physics.nconmax (now {self.cfg.nconmax} "
+        f"per world), physics.{self.njmax_option} (now {self.cfg.njmax}) or physics.naccdmax (on the training "
+        "scripts --env.physics.nconmax and so on)"
       )
       warnings.warn(out.messages[0], stacklevel=2)
     return out
@@ -340,6 +383,7 @@ class MujocoPhysics:
     self._arrays = {name: np.zeros((self.nworld, *getattr(self._datas[0], name).shape)) for name in _STATE_FIELDS + _RESULT_FIELDS}
     self._arrays["ximat"] = self._arrays["ximat"].reshape(self.nworld, -1, 3, 3)
     self._time = np.zeros(self.nworld)
+    # Contacts and constraint rows of each world: the most since the last report.
     self._ncon = np.zeros(self.nworld, dtype=np.int64)
     self._nefc = np.zeros(self.nworld, dtype=np.int64)
     view = torch.from_numpy
@@ -366,15 +410,18 @@ class MujocoPhysics:
     for name in _STATE_FIELDS + _RESULT_FIELDS:
       np.copyto(self._arrays[name][w], getattr(d, name).reshape(self._arrays[name][w].shape))
     self._time[w] = d.time
-    self._ncon[w] = d.ncon
-    self._nefc[w] = d.nefc
 
   def _step_world(self, w: int, d: mujoco.MjData) -> None:
     m = self._models[w]
     start = time.perf_counter()
     self._load(w, d)
     try:
-      mujoco.mj_step(m, d, nstep=self.cfg.nsubstep)
+      # One physics step a call, so that the counts of every step reach the peaks (no slower than nstep: the
+      # call costs microseconds against a step's tenth of a millisecond).
+      for _ in range(self.cfg.nsubstep):
+        mujoco.mj_step(m, d)
+        self._ncon[w] = max(self._ncon[w], d.ncon)
+        self._nefc[w] = max(self._nefc[w], d.nefc)
     except mujoco.FatalError:
       # A degenerate state can make MuJoCo give up (e.g. "xaxis of contact frame undefined"). The world is
       # reported as non-finite, which the environment resets and counts, rather than ending the whole batch.
@@ -442,12 +489,15 @@ class MujocoPhysics:
     self._run(self._kinematics_world, np.arange(self.nworld))
 
   def overflow(self) -> Overflow:
-    """The largest contact and constraint counts of the worlds' last step, and MuJoCo's arena warnings.
+    """The largest contact and constraint counts of one world since the last report (then cleared), and
+    MuJoCo's arena warnings.
 
     MuJoCo C sizes contacts and constraints in each MjData's arena, so nothing overflows a fixed buffer; a full
     arena drops contacts or constraints with a warning instead, which is reported (and cleared) here.
     """
     out = Overflow(ncon_max=int(self._ncon.max()), nefc_max=int(self._nefc.max()))
+    self._ncon[:] = 0
+    self._nefc[:] = 0
     for warning, what in _ARENA_WARNINGS.items():
       count = sum(d.warning[warning].number for d in self._datas)
       for d in self._datas:
@@ -478,17 +528,21 @@ class GroupedPhysics:
   them alone with `nconmax × its worlds` overflowed its broadphase in training (docs/performance.md).
   """
 
-  def __init__(self, mixed: MixedModel, device: str, groups: list[tuple[np.ndarray, PhysicsCfg]]):
+  def __init__(self, mixed: MixedModel, device: str, groups: dict[str, tuple[np.ndarray, PhysicsCfg, dict]]):
+    """`groups` maps each group's name to its worlds, its settings and further `WarpPhysics` arguments (its
+    `label` and `njmax_option`); the names key the groups' reports in `overflow().groups`."""
     self.device = device
     self.nworld = mixed.nworld
     self.model_host = mixed.model
-    covered = np.sort(np.concatenate([worlds for worlds, _ in groups]))
+    covered = np.sort(np.concatenate([worlds for worlds, _, _ in groups.values()]))
     if not np.array_equal(covered, np.arange(self.nworld)):
       raise MyoDexError(f"the groups' worlds must be each of the {self.nworld} worlds once")
+    self.names = tuple(groups)
     self.groups = [
-      WarpPhysics(world_subset(mixed, worlds), device, cfg, naconmax=cfg.nconmax * self.nworld) for worlds, cfg in groups
+      WarpPhysics(world_subset(mixed, worlds), device, cfg, naconmax=cfg.nconmax * self.nworld, **kwargs)
+      for worlds, cfg, kwargs in groups.values()
     ]
-    self._index = [torch.as_tensor(worlds, device=self.groups[0].qpos.device) for worlds, _ in groups]
+    self._index = [torch.as_tensor(worlds, device=self.groups[0].qpos.device) for worlds, _, _ in groups.values()]
     for name in TENSORS:
       first = getattr(self.groups[0], name)
       setattr(self, name, first.new_empty((self.nworld, *first.shape[1:])))
@@ -517,31 +571,49 @@ class GroupedPhysics:
     self._gather()
 
   def overflow(self) -> Overflow:
-    """The groups' reports together: contacts summed over all worlds, the busiest world's rows, every message."""
-    reports = [group.overflow() for group in self.groups]
+    """The groups' reports together (contacts and broadphase pairs summed over the groups, the busiest world's
+    rows, every message) and each group's own under `groups`.
+
+    Each group's counts are those of its busiest step, so their sum bounds the batch's busiest step from above.
+    """
+    reports = dict(zip(self.names, (group.overflow() for group in self.groups)))
     return Overflow(
-      ncon_max=sum(r.ncon_max for r in reports),
-      nefc_max=max(r.nefc_max for r in reports),
-      overflowed=any(r.overflowed for r in reports),
-      messages=[m for r in reports for m in r.messages],
+      ncon_max=sum(r.ncon_max for r in reports.values()),
+      nefc_max=max(r.nefc_max for r in reports.values()),
+      ncollision_max=sum(r.ncollision_max for r in reports.values()),
+      overflowed=any(r.overflowed for r in reports.values()),
+      messages=[m for r in reports.values() for m in r.messages],
+      groups=reports,
     )
 
 
 def make_physics(mixed: MixedModel, device: str, cfg: PhysicsCfg) -> WarpPhysics | MujocoPhysics | GroupedPhysics:
   """The physics backend that `cfg.backend` selects for `device` (see `resolve_backend`).
 
-  On MuJoCo Warp, the worlds of `cfg.multiccd_objects` step as a group of their own when the batch also holds
-  other objects (`GroupedPhysics`).
+  On MuJoCo Warp with `multiccd` off, the worlds of `cfg.multiccd_objects` step as a group of their own when the
+  batch also holds other objects (`GroupedPhysics`). The worlds with several contacts per pair, those or every
+  world with `multiccd` on, get `cfg.multiccd_njmax` constraint rows where it is set.
   """
   backend = resolve_backend(cfg.backend, device)
   if backend == "mujoco":
     return MujocoPhysics(mixed, device, cfg)
   check_multiccd_objects(cfg)
-  keep = np.isin(np.asarray(mixed.objects)[mixed.world_object], cfg.multiccd_objects)
-  one = dataclasses.replace(cfg, multiccd_objects=())
+  objects = np.asarray(mixed.objects)[mixed.world_object]
+  keep = np.full(mixed.nworld, True) if cfg.multiccd else np.isin(objects, cfg.multiccd_objects)
+  one = dataclasses.replace(cfg, multiccd_objects=(), multiccd_njmax=None)
   if not keep.any():
     return WarpPhysics(mixed, device, one)
-  several = dataclasses.replace(cfg, multiccd=True, multiccd_objects=())
+  several = dataclasses.replace(one, multiccd=True, njmax=cfg.multiccd_njmax or cfg.njmax)
+  # Named in overflow messages, so that they say which worlds overflowed and which option sizes their rows.
+  kept = {"label": "" if cfg.multiccd else "of " + ", ".join(cfg.multiccd_objects)}
+  kept["njmax_option"] = "njmax" if cfg.multiccd_njmax is None else "multiccd_njmax"
   if keep.all():
-    return WarpPhysics(mixed, device, several)
-  return GroupedPhysics(mixed, device, [(np.flatnonzero(~keep), one), (np.flatnonzero(keep), several)])
+    return WarpPhysics(mixed, device, several, **kept)
+  return GroupedPhysics(
+    mixed,
+    device,
+    {
+      "one_contact": (np.flatnonzero(~keep), one, {"label": "with one contact per pair"}),
+      "multiccd_objects": (np.flatnonzero(keep), several, kept),
+    },
+  )

@@ -198,26 +198,32 @@ def paper_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
 def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
   """Thousands of worlds on one GPU: 4096 worlds × 24 steps, adaptive lr 3e-4, 4 mini-batches.
 
-  Chosen by analogy with massively parallel legged-robot PPO. Convex collision runs 16 GJK/EPA iterations
-  instead of the model's 35 and each task's worlds are contiguous: 7 % more env throughput on pretrain14, with
-  task metrics unchanged within noise (`myodex parity`, docs/performance.md); `--env.physics.ccd-iterations 35`
-  restores MyoSuite's setting. The contact and constraint buffers are sized from training's own states (about
-  14 contacts per world and at most 312 constraint rows at 32768 worlds): 64 and 480 per world gave 2 % more
-  throughput than 160 and 600; results do not depend on them while nothing overflows, which training checks
-  every iteration. On one H100 it trains at about 40 k samples/s at 4096
-  worlds, 48 k at 8192 and 53 k at 16384 (`--env.num-envs`), and on one H200 at 57 k at 32768; skipping the
-  kernels whose work no step uses (`PhysicsCfg.skip_unused_kernels`) later added 2.8 %, 57.8 k on an H100 at
-  32000 worlds × 25 steps. Whether it learns as well as the paper preset has not been measured. The budget
-  equals the paper's 51.2 M samples.
-  One contact per convex pair (`--env.physics.no-multiccd`) is 21 % faster again, but the wineglass then rests
-  7-9 mm elsewhere on the table, so it is not the default (docs/performance.md); `--env.physics.multiccd-objects
-  wineglass` keeps several contacts for the wineglass alone: its whole run took 13.8–13.9 min at 32000 worlds
-  × 25 steps on an H200 and leaves the wineglass where it was, but one contact per pair raises the scissors'
-  success beyond noise, so it is not the default either. A checkpoint every 10 iterations bounds what a crash
-  loses to about 25 s of training at 4096 worlds and 2 minutes at 32000, whose whole budget is 64 iterations;
-  each checkpoint is 2.5 MB.
+  Chosen by analogy with massively parallel legged-robot PPO. The physics trades exactness for speed where
+  `myodex parity` found the task metrics unchanged within noise (docs/performance.md):
+  - Convex collision runs 16 GJK/EPA iterations instead of the model's 35, and each task's worlds are
+    contiguous: 7 % more env throughput on pretrain14. `--env.physics.ccd-iterations 35` restores MyoSuite's.
+  - One contact per convex pair (`multiccd` off, as MuJoCo computed in 2023) is 21 % faster again. The
+    wineglass and the scissors keep several (`multiccd_objects`): with one, the wineglass rests 7-9 mm elsewhere
+    on the table and the scissors' success rises beyond noise. Their worlds step as a group of their own.
+    `--env.physics.multiccd` gives every object several again.
+  - The buffers are sized from training's own states: 64 contacts a world (the batch's total is what counts)
+    and 480 constraint rows, 960 in the worlds of several contacts, whose grasps late in training needed more
+    than 480. Results do not depend on them while nothing overflows, which training checks every iteration;
+    `metrics.jsonl` records the most each iteration needed (`buffers`).
+  On one H200 at 32000 worlds × 25 steps (`--env.num-envs 32000 --runner.num-steps-per-env 25`) the budget of
+  51.2 M samples, the paper's, took 14.3 min with rows at 480 for every world. Whether it learns as well as the
+  paper preset has not been measured. A checkpoint every 10 iterations bounds what a crash loses to about 25 s
+  of training at 4096 worlds and 2 minutes at 32000, whose whole budget is 64 iterations; each checkpoint is
+  2.5 MB.
   """
-  physics = PhysicsCfg(ccd_iterations=16, nconmax=64, njmax=480)
+  physics = PhysicsCfg(
+    ccd_iterations=16,
+    nconmax=64,
+    njmax=480,
+    multiccd=False,
+    multiccd_objects=("wineglass", "scissors"),
+    multiccd_njmax=960,
+  )
   return TrainCfg(
     env=EnvCfg(tasks=tuple(tasks), num_envs=4096, device="cuda", world_order="grouped", physics=physics),
     ppo=PpoCfg(learning_rate=3e-4, schedule="adaptive", num_mini_batches=4),

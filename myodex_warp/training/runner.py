@@ -5,14 +5,18 @@ A run directory `<log_root>/<run_name>/` holds:
 - `config.json`: the resolved TrainCfg (`dataclasses.asdict`);
 - `versions.json`: python, torch, mujoco, mujoco_warp, warp and rsl_rl versions and the git revision (`dirty`
   when the work tree has changes; "unknown" outside git);
-- TensorBoard event files, with the physics' contact and constraint counts (`Physics/ncon_max`, `Physics/nefc_max`);
+- TensorBoard event files, with the physics' buffer counts of `buffers` below (`Physics/ncon_max`,
+  `Physics/nefc_max`, `Physics/ncollision_max`, and `Physics/<group>/nefc_max` and so on for worlds stepped in
+  groups);
 - `metrics.jsonl`: one line per iteration with the keys `iteration` (iterations done), `samples` (environment
   samples done), `wall_time` (s of training, summed over resumed processes), `samples_per_s`, `collect_s` and
   `update_s` (the iteration's seconds of collection, returns included, and of the PPO update), `mean_reward`
   (mean return of the episodes finished in the iteration; null if none), `step_reward` (mean reward per step),
   `episodes`, `mean_success`, `mean_error` (means over the tasks with a finished episode; null if none),
   `overflowed` (whether a physics buffer overflowed during the iteration: its physics is wrong, and the backend
-  also warned) and `tasks` ({task: {"success", "error"}});
+  also warned), `buffers` (the most contacts, constraint rows of one world and broadphase pairs any physics
+  step of the iteration needed, `Overflow.counts()`: size the buffers from these, docs/reliability.md) and
+  `tasks` ({task: {"success", "error"}});
 - checkpoints `model_<iterations>.pt` every `save_interval` iterations and at the end, and `latest.pt`; each is
   written atomically, so a write cut short never replaces the last complete one;
 - `curve.png`: success against samples (the paper's Fig. 7), written at the end;
@@ -455,11 +459,13 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
     progress.wall_time += dt
     step_reward = float(rollout.reward_sum) / cfg.runner.num_steps_per_env
     record = _metrics_record(progress, dt, n, returns.pop(), step_reward, vec_env.last_metrics)
-    record.update(collect_s=round(collect_s, 3), update_s=round(dt - collect_s, 3), overflowed=overflow.overflowed)
+    record.update(
+      collect_s=round(collect_s, 3), update_s=round(dt - collect_s, 3), overflowed=overflow.overflowed, buffers=overflow.counts()
+    )
     append_jsonl(run_dir / METRICS, record)
     _log_tensorboard(writer, progress.iteration, record, losses, alg, rollout.log)
-    writer.add_scalar("Physics/ncon_max", overflow.ncon_max, progress.iteration)
-    writer.add_scalar("Physics/nefc_max", overflow.nefc_max, progress.iteration)
+    for name, value in _buffer_scalars(record["buffers"]):
+      writer.add_scalar(name, value, progress.iteration)
     print(_progress_line(record, total), flush=True)
     if progress.iteration % cfg.runner.save_interval == 0 or progress.iteration == total:
       checkpoint = save(runner, run_dir, progress.iteration, infos())
@@ -467,6 +473,14 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
   plot_curve(run_dir)
   lock.close()
   return RunResult(run_dir=run_dir, checkpoint=checkpoint, progress=progress)
+
+
+def _buffer_scalars(counts: dict, prefix: str = "Physics") -> list[tuple[str, int]]:
+  """TensorBoard tags and values of `Overflow.counts()`: `Physics/nefc_max`, a group's `Physics/<group>/nefc_max`."""
+  out = [(f"{prefix}/{key}", value) for key, value in counts.items() if key not in ("groups", "overflowed")]
+  for name, group in counts.get("groups", {}).items():
+    out += _buffer_scalars(group, f"{prefix}/{name}")
+  return out
 
 
 def save(runner: OnPolicyRunner, run_dir: Path, iteration: int, infos: dict) -> Path:
