@@ -12,6 +12,7 @@
   myodex bench                                 throughput of physics, env and training
   myodex profile-train                         where a PPO iteration's time goes: policy, env, physics, update
   myodex parity --checkpoint C ... --out F     whether --ccd-iterations N keeps success, error, orientation within seed noise
+  myodex buffers [--tasks T...]                contacts and constraint rows of each reference grasp, against the gpu preset's buffers
 
 Every command's flags come from a dataclass through tyro (`myodex COMMAND --help`). Bad input ends with one
 line naming the bad value and what is accepted, and exit code 2; no traceback.
@@ -118,6 +119,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
   "bench": ("myodex_warp.bench.run", "BenchArgs", "main"),
   "parity": ("myodex_warp.bench.parity", "ParityArgs", "main"),
   "profile-train": ("myodex_warp.bench.train_profile", "TrainProfileArgs", "main"),
+  "buffers": ("myodex_warp.bench.reference_buffers", "BuffersArgs", "main"),
 }
 
 

@@ -88,3 +88,53 @@ def test_ppo_update_bench_writes_timings(tmp_path):
   assert (row["num_envs"], row["samples"]) == (16, 16 * 24)
   assert len(row["rollout_s"]) == 3 and all(t > 0 for t in row["rollout_s"])
   assert set(row["update_s"]) == {"fp32", "tf32", "bf16"} and all(len(v) == 3 and min(v) > 0 for v in row["update_s"].values())
+
+
+def test_buffers_counts_each_reference_grasp_against_the_gpu_preset(tmp_path, capsys):
+  import copy
+
+  import mujoco
+
+  from myodex_warp import cli
+  from myodex_warp.sim.mixed import set_options
+  from myodex_warp.sim.scene import load_task
+  from myodex_warp.tasks.reference import NROBOT, quat2euler
+
+  out = tmp_path / "buffers.json"
+  assert cli.main(["buffers", "--tasks", "cup-drink1", "wineglass-toast1", "teapot-pour2", "--json", str(out)]) == 0
+  rows = {r["task"]: r for r in json.loads(out.read_text())["tasks"]}
+  # MuJoCo C's counts at the reference frames, ccd_iterations 16: several contacts per pair, then one.
+  expected = {"cup-drink1": (492, 91, 403, 75), "wineglass-toast1": (614, 124, 475, 97), "teapot-pour2": (799, 143, 555, 98)}
+  for task, (rows_several, ncon_several, rows_one, ncon_one) in expected.items():
+    assert (rows[task]["several"]["nefc_max"], rows[task]["several"]["ncon_max"]) == (rows_several, ncon_several)
+    assert (rows[task]["one"]["nefc_max"], rows[task]["one"]["ncon_max"]) == (rows_one, ncon_one)
+  # The frame of the most rows, posed by hand from the reference's arrays, gives those rows again.
+  scene = load_task("teapot-pour2")
+  model = copy.copy(scene.model)
+  set_options(model, 16, multiccd=False)
+  k = rows["teapot-pour2"]["one"]["frame"]
+  data = mujoco.MjData(model)
+  data.qpos[:] = scene.qpos_init
+  data.qpos[:NROBOT] = scene.reference.robot[k]
+  data.qpos[NROBOT : NROBOT + 3] = scene.reference.object[k, :3]
+  data.qpos[NROBOT + 3 : NROBOT + 6] = quat2euler(scene.reference.object[k, 3:])
+  mujoco.mj_forward(model, data)
+  assert data.nefc == 555
+  # The gpu preset: one contact a pair and 480 rows for the cup and the teapot, several and 960 for the wineglass.
+  preset = {task: row["preset"] for task, row in rows.items()}
+  assert preset["cup-drink1"] == {"contacts_per_pair": "one", "nefc_max": 403, "njmax": 480, "fits": True, "ncon_max": 75, "nconmax": 64}
+  assert preset["wineglass-toast1"] == {
+    "contacts_per_pair": "several", "nefc_max": 614, "njmax": 960, "fits": True, "ncon_max": 124, "nconmax": 64,
+  }  # fmt: skip
+  assert preset["teapot-pour2"] == {"contacts_per_pair": "one", "nefc_max": 555, "njmax": 480, "fits": False, "ncon_max": 98, "nconmax": 64}
+  table = capsys.readouterr().out
+  assert "555 / 480, 98 / 64 (one)  needs more rows" in table and "614 / 960, 124 / 64 (several)\n" in table
+  # (75 + 124 + 98) / 3 contacts a world in one batch of the three.
+  assert "in equal shares: 99.0 contacts a world under the gpu preset, of its 64 slots a world" in table
+
+
+def test_buffers_refuses_a_bad_ccd_iterations(capsys):
+  from myodex_warp import cli
+
+  assert cli.main(["buffers", "--tasks", "cup-drink1", "--ccd-iterations", "0"]) == 2
+  assert "ccd_iterations is 0; give at least 1" in capsys.readouterr().err

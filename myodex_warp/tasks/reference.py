@@ -100,10 +100,20 @@ def quat2euler(quat: np.ndarray) -> np.ndarray:
   return euler
 
 
+def posed_qpos(robot: np.ndarray, object_pose: np.ndarray, qpos0: np.ndarray) -> np.ndarray:
+  """qpos (..., nq) of robot (..., 29) and the object's slides and hinges from object_pose (..., 7), the rest qpos0."""
+  qpos = np.broadcast_to(np.asarray(qpos0, dtype=np.float64), (*robot.shape[:-1], len(qpos0))).copy()
+  qpos[..., :NROBOT] = robot
+  qpos[..., NROBOT : NROBOT + 3] = object_pose[..., :3]
+  qpos[..., NROBOT + 3 : NROBOT + 6] = quat2euler(object_pose[..., 3:])
+  return qpos
+
+
 def pregrasp_qpos(reference: Reference, qpos0: np.ndarray) -> np.ndarray:
   """The pre-grasp qpos (nq,): robot_init, then the object slides and hinges from object_init."""
-  qpos = np.array(qpos0, dtype=np.float64, copy=True)
-  qpos[:NROBOT] = reference.robot_init
-  qpos[NROBOT : NROBOT + 3] = reference.object_init[:3]
-  qpos[NROBOT + 3 : NROBOT + 6] = quat2euler(reference.object_init[3:])
-  return qpos
+  return posed_qpos(reference.robot_init, reference.object_init, qpos0)
+
+
+def reference_qpos(reference: Reference, qpos0: np.ndarray) -> np.ndarray:
+  """The qpos (nframe, nq) of every frame: the hand at its target, the object at its target pose."""
+  return posed_qpos(reference.robot, reference.object, qpos0)
