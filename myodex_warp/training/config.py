@@ -208,8 +208,9 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
     `--env.physics.multiccd` gives every object several again.
   - The buffers are sized from training's own states: 64 contacts a world (the batch's total is what counts)
     and 480 constraint rows, 960 in the worlds of several contacts, whose grasps late in training needed more
-    than 480. Results do not depend on them while nothing overflows, which training checks every iteration;
-    `metrics.jsonl` records the most each iteration needed (`buffers`).
+    than 480. The reference grasps of pretrain14 need up to 430 and 614 rows (`myodex buffers`), some
+    fine-tuning tasks more. Results do not depend on the buffers while nothing overflows, which training
+    checks every iteration; `metrics.jsonl` records the most each iteration needed (`buffers`).
   On one H200 at 32000 worlds × 25 steps (`--env.num-envs 32000 --runner.num-steps-per-env 25`) the budget of
   51.2 M samples, the paper's, took 14.2 min with rows at 480 for every world. Whether it learns as well as the
   paper preset has not been measured. A checkpoint every 10 iterations bounds what a crash loses to about 25 s
