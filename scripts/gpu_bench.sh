@@ -9,8 +9,9 @@
 #   warm    compiles MuJoCo Warp's kernels for each physics setting of VARIANTS, all at once in parallel
 #           processes on a tiny batch, so that later phases load them instead of compiling one setting after
 #           another. VARIANTS is a ';'-separated list of NAME:FLAGS, FLAGS being `myodex bench` physics flags
-#           (default "preset:$PRESET", PRESET being the gpu preset's physics flags below), e.g.
-#           VARIANTS="preset:$PRESET;bd128:$PRESET --ccd-block-dim 128;preset:$PRESET";
+#           (default: "preset:" followed by PRESET, the gpu preset's physics flags below; a caller's VARIANTS
+#           spells its flags out), e.g. VARIANTS="ccd16:--ccd-iterations 16;bd128:--ccd-iterations 16
+#           --ccd-block-dim 128;ccd16:--ccd-iterations 16";
 #           WARM_VARIANTS, when set, replaces VARIANTS here (to compile as well what only a parity check runs,
 #           e.g. "model:" for the model's own physics)
 #   physics grouped worlds and the gpu preset's buffers (64 / 480) at PHYSICS_ENVS worlds (default 32768,
