@@ -138,3 +138,19 @@ def test_buffers_refuses_a_bad_ccd_iterations(capsys):
 
   assert cli.main(["buffers", "--tasks", "cup-drink1", "--ccd-iterations", "0"]) == 2
   assert "ccd_iterations is 0; give at least 1" in capsys.readouterr().err
+
+
+def test_gpu_bench_presets_flags_are_the_gpu_presets_physics():
+  # scripts/gpu_bench.sh writes the preset's physics out as `myodex bench` flags; they must not drift from it.
+  import shlex
+
+  import tyro
+
+  from myodex_warp.bench.run import BenchArgs, _physics_cfg
+  from myodex_warp.training.config import gpu_preset
+
+  line = next(line for line in (ROOT / "scripts" / "gpu_bench.sh").read_text().splitlines() if line.startswith("PRESET="))
+  args = tyro.cli(BenchArgs, args=shlex.split(line.split("=", 1)[1].strip('"')))
+  bench, preset = _physics_cfg("auto", args), gpu_preset().env.physics
+  for name in ("ccd_iterations", "njmax", "multiccd", "multiccd_objects", "multiccd_njmax"):
+    assert getattr(bench, name) == getattr(preset, name), name

@@ -65,8 +65,8 @@ def task_row(name: str, args: BuffersArgs, preset) -> dict:
   scene = load_task(name, args.cache_dir)
   row = {"task": name, "object": scene.task.object, "frames": scene.reference.nframe}
   row.update({label: reference_counts(scene, multiccd, args.ccd_iterations) for label, multiccd in CONTACT_MODELS.items()})
-  several = preset.multiccd or scene.task.object in preset.multiccd_objects
-  rows = (preset.multiccd_njmax or preset.njmax) if several else preset.njmax
+  several = preset.several_contacts(scene.task.object)
+  rows = preset.rows(several)
   counts = row["several" if several else "one"]
   row["preset"] = {
     "contacts_per_pair": "several" if several else "one",

@@ -80,7 +80,7 @@ class BenchArgs:
   multiccd_objects: tuple[str, ...] = ()
   """With `--no-multiccd`, the objects that keep several contacts per pair (`PhysicsCfg.multiccd_objects`)."""
   multiccd_njmax: int | None = None
-  """Constraint rows per world of the worlds of `multiccd_objects` (`PhysicsCfg.multiccd_njmax`; None: `njmax`)."""
+  """Constraint rows per world of the worlds with several contacts per pair (`PhysicsCfg.multiccd_njmax`; None: `njmax`)."""
   skip_unused_kernels: bool = True
   """`PhysicsCfg.skip_unused_kernels` for env, raw and training: `--no-skip-unused-kernels` times MuJoCo Warp's
   whole step, the work that no step of MyoHand uses included."""

@@ -96,6 +96,14 @@ class PhysicsCfg:
   nthread: int | None = None
   """Threads of the MuJoCo C backend; None uses every CPU core."""
 
+  def several_contacts(self, obj: str) -> bool:
+    """Whether the worlds of object `obj` step with several contacts per convex pair."""
+    return self.multiccd or obj in self.multiccd_objects
+
+  def rows(self, several: bool) -> int:
+    """Constraint rows per world on MuJoCo Warp of the worlds with several contacts per pair, or with one."""
+    return (self.multiccd_njmax or self.njmax) if several else self.njmax
+
 
 CCD_BLOCK_DIMS = (32, 64, 96, 128, 160, 192, 224, 256)
 
@@ -598,12 +606,11 @@ def make_physics(mixed: MixedModel, device: str, cfg: PhysicsCfg) -> WarpPhysics
   if backend == "mujoco":
     return MujocoPhysics(mixed, device, cfg)
   check_multiccd_objects(cfg)
-  objects = np.asarray(mixed.objects)[mixed.world_object]
-  keep = np.full(mixed.nworld, True) if cfg.multiccd else np.isin(objects, cfg.multiccd_objects)
+  keep = np.array([cfg.several_contacts(mixed.objects[o]) for o in mixed.world_object], dtype=bool)
   one = dataclasses.replace(cfg, multiccd_objects=(), multiccd_njmax=None)
   if not keep.any():
     return WarpPhysics(mixed, device, one)
-  several = dataclasses.replace(one, multiccd=True, njmax=cfg.multiccd_njmax or cfg.njmax)
+  several = dataclasses.replace(one, multiccd=True, njmax=cfg.rows(several=True))
   # Named in overflow messages, so that they say which worlds overflowed and which option sizes their rows.
   kept = {"label": "" if cfg.multiccd else "of " + ", ".join(cfg.multiccd_objects)}
   kept["njmax_option"] = "njmax" if cfg.multiccd_njmax is None else "multiccd_njmax"
