@@ -212,10 +212,11 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
     fine-tuning tasks more. Results do not depend on the buffers while nothing overflows, which training
     checks every iteration; `metrics.jsonl` records the most each iteration needed (`buffers`).
   On one H200 at 32000 worlds × 25 steps (`--env.num-envs 32000 --runner.num-steps-per-env 25`) the budget of
-  51.2 M samples, the paper's, took 14.2 min with rows at 480 for every world. Whether it learns as well as the
-  paper preset has not been measured. A checkpoint every 10 iterations bounds what a crash loses to about 25 s
-  of training at 4096 worlds and 2 minutes at 32000, whose whole budget is 64 iterations; each checkpoint is
-  2.5 MB.
+  51.2 M samples, the paper's, took 14.2 min with rows at 480 for every world; on one H100 the first 36 of its
+  64 iterations with these buffers took 459 s with nothing overflowing, about 14.6 min for the whole budget.
+  Whether it learns as well as the paper preset has not been measured. A checkpoint every 10 iterations bounds
+  what a crash loses to about 25 s of training at 4096 worlds and 2 minutes at 32000, whose whole budget is 64
+  iterations; each checkpoint is 2.5 MB.
   """
   physics = PhysicsCfg(
     ccd_iterations=16,
