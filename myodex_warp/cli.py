@@ -13,6 +13,7 @@
   myodex profile-train                         where a PPO iteration's time goes: policy, env, physics, update
   myodex parity --checkpoint C ... --out F     whether --ccd-iterations N keeps success, error, orientation within seed noise
   myodex buffers [--tasks T...]                contacts and constraint rows of each reference grasp, against the gpu preset's buffers
+  myodex run-stats RUN...                      a training run's time, overflows and busiest buffers, from its directory
 
 Every command's flags come from a dataclass through tyro (`myodex COMMAND --help`). Bad input ends with one
 line naming the bad value and what is accepted, and exit code 2; no traceback.
@@ -120,6 +121,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
   "parity": ("myodex_warp.bench.parity", "ParityArgs", "main"),
   "profile-train": ("myodex_warp.bench.train_profile", "TrainProfileArgs", "main"),
   "buffers": ("myodex_warp.bench.reference_buffers", "BuffersArgs", "main"),
+  "run-stats": ("myodex_warp.bench.run_stats", "RunStatsArgs", "main"),
 }
 
 

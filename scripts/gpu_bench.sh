@@ -99,7 +99,7 @@ for phase in "$@"; do
         --runner.max-samples "$samples" --runner.log-root "$root" --runner.run-name prior ${TRAIN_ARGS:-} \
         2>&1 | grep -v "^Module" | tee -a "$res/train.log" | tail -n 40 | tee -a "$res/log.txt"
       log "training process: $(($(date +%s) - start)) s of wall-clock"
-      log "iterations whose physics buffers overflowed: $(grep -c '"overflowed": true' "$root/prior/metrics.jsonl")"
+      python -m myodex_warp run-stats "$root/prior" --json "$res/run_stats.json" 2>&1 | tee -a "$res/log.txt"
       ckpt=$root/prior/latest.pt
       [ -f "$ckpt" ] && [ -z "${TRAIN_TIMEOUT:-}" ] && parity "$ckpt"
       # The metrics, the resolved config and the latest checkpoint travel back (the policy outlives the machine);

@@ -1,9 +1,12 @@
-"""`myodex bench --device cpu` at a tiny size runs and writes the documented JSON."""
+"""The benchmark commands on the CPU: `myodex bench --device cpu` at a tiny size writes the documented JSON;
+`profile-train`, `buffers` and `run-stats` give the numbers they are checked against."""
 
 import json
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -154,3 +157,105 @@ def test_gpu_bench_presets_flags_are_the_gpu_presets_physics():
   bench, preset = _physics_cfg("auto", args), gpu_preset().env.physics
   for name in ("ccd_iterations", "njmax", "multiccd", "multiccd_objects", "multiccd_njmax"):
     assert getattr(bench, name) == getattr(preset, name), name
+
+
+def _write_run(run_dir: Path, cfg, records: list[dict]) -> None:
+  import dataclasses
+
+  run_dir.mkdir()
+  (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg)))
+  (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+  (run_dir / "versions.json").write_text(json.dumps({"git": "0123456789abcdef"}))
+
+
+def test_run_stats_of_a_grouped_run_that_stopped_early(tmp_path, capsys):
+  from myodex_warp import cli
+  from myodex_warp.training.config import gpu_preset
+
+  # 4 worlds × 5 steps = 20 samples an iteration, and a budget of 60: 3 iterations, of which 2 ran.
+  cfg = gpu_preset()
+  cfg.env.num_envs, cfg.runner.num_steps_per_env, cfg.runner.max_samples = 4, 5, 60
+
+  def record(iteration, wall_time, collect_s, update_s, one, several, overflowed):
+    groups = {
+      "one_contact": dict(zip(("nefc_max", "ncon_max", "ncollision_max"), one), overflowed=False),
+      "multiccd_objects": dict(zip(("nefc_max", "ncon_max", "ncollision_max"), several), overflowed=overflowed),
+    }
+    return {
+      "iteration": iteration, "samples": 20 * iteration, "wall_time": wall_time, "samples_per_s": 20 / (collect_s + update_s),
+      "collect_s": collect_s, "update_s": update_s, "overflowed": overflowed, "buffers": {"groups": groups},
+    }  # fmt: skip
+
+  records = [record(1, 2.0, 1.5, 0.5, (30, 70, 200), (500, 40, 90), False), record(2, 6.0, 3.0, 1.0, (40, 60, 100), (990, 50, 80), True)]
+  _write_run(tmp_path / "run", cfg, records)
+  out = tmp_path / "stats.json"
+  assert cli.main(["run-stats", str(tmp_path / "run"), "--json", str(out)]) == 0
+  (stats,) = json.loads(out.read_text())["runs"]
+  assert (stats["iterations"], stats["total_iterations"], stats["samples"], stats["total_samples"]) == (2, 3, 40, 60)
+  assert stats["training_s"] == 6.0 and stats["samples_per_s"] == 40 / 6.0
+  assert (stats["first_samples_per_s"], stats["last_samples_per_s"]) == (10.0, 5.0)
+  # The one iteration left at the last one's 4 s.
+  assert (stats["remaining_s_at_last_pace"], stats["projected_training_s"]) == (4.0, 10.0)
+  assert stats["overflowed_iterations"] == [2] and stats["git"] == "0123456789abcdef"
+  one, several = stats["buffers"]
+  # The gpu preset's rows (480 with one contact, 960 with several) and 64 slots a world × 4 worlds per group.
+  assert one == {
+    "group": "one_contact", "nefc_max": 40, "nefc_iteration": 2, "ncon_max": 70, "ncon_iteration": 1,
+    "ncollision_max": 200, "ncollision_iteration": 1, "njmax": 480, "slots": 256, "overflowed_iterations": [],
+  }  # fmt: skip
+  assert several == {
+    "group": "multiccd_objects", "nefc_max": 990, "nefc_iteration": 2, "ncon_max": 50, "ncon_iteration": 2,
+    "ncollision_max": 90, "ncollision_iteration": 1, "njmax": 960, "slots": 256, "overflowed_iterations": [2],
+  }  # fmt: skip
+  text = capsys.readouterr().out
+  assert "(git 0123456): 2 of 3 iterations, 40 of 60 samples (4 worlds × 5 steps)" in text
+  assert "1 iteration left, at the last one's pace: 4.0 s more, 10.0 s (0.2 min) of training in all" in text
+  assert "iterations whose physics buffers overflowed: 2\n" in text
+  assert "990 of 960 (2)" in text and "200 of 256 (1)" in text
+
+
+def test_run_stats_of_a_finished_cpu_run(prior, capsys):
+  from myodex_warp import cli
+  from myodex_warp.bench.run_stats import run_stats
+  from myodex_warp.training.runner import read_jsonl
+
+  # The tiny run steps MuJoCo C, whose arena has no fixed rows or slots; its counts are its busiest world's.
+  records = read_jsonl(prior.run_dir / "metrics.jsonl")
+  stats = run_stats(prior.run_dir)
+  assert (stats["iterations"], stats["total_iterations"]) == (2, 2) and stats["remaining_s_at_last_pace"] == 0
+  assert stats["training_s"] == records[-1]["wall_time"] > 0
+  (peaks,) = stats["buffers"]
+  assert peaks["group"] == "all" and (peaks["njmax"], peaks["slots"]) == (None, None)
+  assert peaks["nefc_max"] == max(r["buffers"]["nefc_max"] for r in records) > 0
+  assert cli.main(["run-stats", str(prior.run_dir)]) == 0
+  text = capsys.readouterr().out
+  assert "left, at the last one's pace" not in text and f"{peaks['nefc_max']} ({peaks['nefc_iteration']})" in text
+
+
+@pytest.mark.parametrize(("tasks", "multiccd", "njmax"), [(("cup-drink1",), False, 480), (("wineglass-drink2",), False, 960), (("cup-drink1",), True, 960)])
+def test_run_stats_gives_one_models_worlds_the_rows_of_their_contact_model(tmp_path, tasks, multiccd, njmax):
+  from myodex_warp.bench.run_stats import run_stats
+  from myodex_warp.training.config import gpu_preset
+
+  # Worlds of one contact model step as one model, whose report has no groups: the cup's with one contact per
+  # pair get njmax, the wineglass's (a multiccd object) or any with multiccd on get multiccd_njmax.
+  cfg = gpu_preset(tasks)
+  cfg.env.num_envs, cfg.env.physics.multiccd = 8, multiccd
+  record = {
+    "iteration": 1, "samples": 8 * 24, "wall_time": 1.0, "samples_per_s": 192.0, "collect_s": 0.9, "update_s": 0.1,
+    "overflowed": False, "buffers": {"ncon_max": 12, "nefc_max": 300, "ncollision_max": 40},
+  }  # fmt: skip
+  _write_run(tmp_path / "run", cfg, [record])
+  (peaks,) = run_stats(tmp_path / "run")["buffers"]
+  assert (peaks["group"], peaks["nefc_max"], peaks["njmax"], peaks["slots"]) == ("all", 300, njmax, 64 * 8)
+
+
+def test_run_stats_refuses_a_directory_without_a_run(tmp_path, capsys):
+  from myodex_warp import cli
+
+  (tmp_path / "config.json").write_text("{}")
+  assert cli.main(["run-stats", str(tmp_path)]) == 2
+  assert f"{str(tmp_path)!r} is not a run directory: it lacks metrics.jsonl" in capsys.readouterr().err
+  (tmp_path / "metrics.jsonl").write_text("")
+  assert cli.main(["run-stats", str(tmp_path)]) == 2
+  assert "holds no iteration yet" in capsys.readouterr().err

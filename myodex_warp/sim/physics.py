@@ -595,6 +595,11 @@ class GroupedPhysics:
     )
 
 
+# The names of `GroupedPhysics`'s groups in its reports (`Overflow.groups`, `buffers` of `metrics.jsonl`), by
+# whether their worlds step with several contacts per convex pair.
+GROUP_NAMES = {False: "one_contact", True: "multiccd_objects"}
+
+
 def make_physics(mixed: MixedModel, device: str, cfg: PhysicsCfg) -> WarpPhysics | MujocoPhysics | GroupedPhysics:
   """The physics backend that `cfg.backend` selects for `device` (see `resolve_backend`).
 
@@ -620,7 +625,7 @@ def make_physics(mixed: MixedModel, device: str, cfg: PhysicsCfg) -> WarpPhysics
     mixed,
     device,
     {
-      "one_contact": (np.flatnonzero(~keep), one, {"label": "with one contact per pair"}),
-      "multiccd_objects": (np.flatnonzero(keep), several, kept),
+      GROUP_NAMES[False]: (np.flatnonzero(~keep), one, {"label": "with one contact per pair"}),
+      GROUP_NAMES[True]: (np.flatnonzero(keep), several, kept),
     },
   )
