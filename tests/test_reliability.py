@@ -15,6 +15,7 @@ import io
 import json
 import math
 import random
+import re
 import shutil
 import subprocess
 import sys
@@ -263,11 +264,38 @@ def test_training_carries_on_when_a_world_blows_up(tmp_path, monkeypatch):
 def test_training_reports_overflowing_buffers(tmp_path, capsys):
   cfg = tiny_cfg(tmp_path, "overflow", 2)
   cfg.env.physics = PhysicsCfg(backend="warp", nconmax=2, njmax=10)
-  with pytest.warns(UserWarning, match=r"buffers overflowed .* physics.nconmax \(now 2 per world\).*--env.physics.nconmax"):
+  with pytest.warns(UserWarning) as caught:
     result = runner_lib.train(cfg)
+  messages = [str(w.message) for w in caught]
+  assert any(re.search(r"buffers overflowed .* physics.nconmax \(now 2 per world\).*--env.physics.nconmax", m) for m in messages)
+  # Before the first iteration, the reference grasps of both tasks were found short of the 10 rows.
+  for task in TASKS:
+    pattern = rf"the reference grasps of {task} need \d+ constraint rows a world with several contacts per pair, more than the 10 that physics.njmax"
+    assert any(re.search(pattern, m) for m in messages), task
   assert [r["overflowed"] for r in runner_lib.read_jsonl(result.run_dir / "metrics.jsonl")] == [True, True]
   lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("it ")]
   assert len(lines) == 2 and all(line.endswith("  physics buffers overflowed") for line in lines)
+
+
+def test_short_buffers_names_the_tasks_whose_reference_grasps_they_cannot_hold():
+  from myodex_warp.sim.grasp_buffers import short_buffers
+  from myodex_warp.training.config import gpu_preset
+
+  # MuJoCo C's counts at the reference frames, ccd_iterations 16 (test_bench.py's buffers test): teapot-pour2 needs
+  # 555 rows and 98 contacts with one contact per pair, cup-drink1 403 and 75, wineglass-toast1 614 and 124 with
+  # several. The gpu preset gives 480 rows with one contact, 960 with several, and 64 contact slots a world.
+  scenes = [scene.load_task(name) for name in ("teapot-pour2", "cup-drink1", "wineglass-toast1")]
+  preset = gpu_preset().env.physics
+  rows, contacts = short_buffers(scenes, np.array([0, 1, 1, 1]), preset)
+  assert rows.startswith("the reference grasps of teapot-pour2 need 555 constraint rows a world with one contact per pair, more than the 480")
+  assert rows.endswith("raise --env.physics.njmax to at least 555 (myodex buffers counts them)")
+  # (98 + 3 × 75) / 4 contacts a world.
+  assert contacts.startswith("the reference grasps of the batch need 80.8 contacts a world on average, more than the 64 slots")
+  assert contacts.endswith("raise --env.physics.nconmax to at least 81 (myodex buffers counts them)")
+  assert short_buffers(scenes, np.array([1, 1]), dataclasses.replace(preset, nconmax=75)) == []
+  (several,) = short_buffers(scenes, np.array([2]), dataclasses.replace(preset, nconmax=124, multiccd_njmax=613))
+  assert "wineglass-toast1 need 614 constraint rows a world with several contacts per pair, more than the 613 that physics.multiccd_njmax" in several
+  assert short_buffers(scenes, np.array([2]), dataclasses.replace(preset, nconmax=124, multiccd_njmax=614)) == []
 
 
 def _wineglass_physics(cfg: PhysicsCfg) -> tuple[WarpPhysics | MujocoPhysics, scene.TaskScene]:

@@ -1,33 +1,25 @@
 """`myodex buffers`: how many contacts and constraint rows each task's reference grasp needs, on the CPU.
 
-A policy that tracks its reference holds the hand where the reference holds it, around the object, so the
-reference's frames show how many contacts and constraint rows a well-trained policy's worlds will need: for
-every frame, the hand at its target qpos and the object at its target pose, `mj_forward` of MuJoCo C, with
-several contacts per convex pair and with one (`PhysicsCfg.multiccd`). The motion-capture poses may press the
-hand a little into the object, so these counts err on the high side of what a physical grasp reaches.
+Each task's reference frames are counted with MuJoCo C (`sim/grasp_buffers.py` says how and why), with several
+contacts per convex pair and with one (`PhysicsCfg.multiccd`).
 
 Against the gpu preset's buffers: each task's rows under the contact model the preset gives its object
 (several for `multiccd_objects`), beside the rows the preset gives those worlds (`multiccd_njmax` or `njmax`).
 A task whose reference needs more will overflow once a policy learns it; MuJoCo Warp reports that
-(docs/reliability.md), and this says so before training, without a GPU.
+(docs/reliability.md), training warns of it before its first iteration, and this says so without a GPU.
 """
 
 from __future__ import annotations
 
-import copy
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import mujoco
-import numpy as np
-
 from myodex_warp.errors import MyoDexError
 from myodex_warp.files import atomic_write_text
-from myodex_warp.sim.mixed import set_options
-from myodex_warp.sim.scene import TaskScene, load_task
+from myodex_warp.sim.grasp_buffers import reference_counts
+from myodex_warp.sim.scene import load_task
 from myodex_warp.tasks import registry
-from myodex_warp.tasks.reference import reference_qpos
 
 CONTACT_MODELS = {"several": True, "one": False}
 
@@ -43,21 +35,6 @@ class BuffersArgs:
   json: str | None = None
   """Also write the rows as JSON to this file."""
   cache_dir: str | None = None
-
-
-def reference_counts(scene: TaskScene, multiccd: bool, ccd_iterations: int | None) -> dict:
-  """The most contacts and constraint rows over the frames of the reference of `scene`, and the frame of the most rows."""
-  # A copy keeps the scene's model as MyoSuite defines it.
-  model = copy.copy(scene.model)
-  set_options(model, ccd_iterations, multiccd)
-  data = mujoco.MjData(model)
-  ncon, nefc = [], []
-  for qpos in reference_qpos(scene.reference, scene.qpos_init):
-    data.qpos[:] = qpos
-    mujoco.mj_forward(model, data)
-    ncon.append(data.ncon)
-    nefc.append(data.nefc)
-  return {"ncon_max": max(ncon), "nefc_max": max(nefc), "frame": int(np.argmax(nefc))}
 
 
 def task_row(name: str, args: BuffersArgs, preset) -> dict:

@@ -40,6 +40,7 @@ import pickle
 import platform
 import subprocess
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
@@ -60,6 +61,7 @@ from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 from myodex_warp.envs.rsl_rl import RslRlVecEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.files import atomic_write, atomic_write_text
+from myodex_warp.sim.grasp_buffers import short_buffers
 from myodex_warp.training import config as cfg_lib
 from myodex_warp.training.config import TrainCfg
 from myodex_warp.training.precision import update_precision
@@ -417,6 +419,11 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
     atomic_write_text(run_dir / "versions.json", json.dumps(versions(), indent=2))
   torch.manual_seed(cfg.seed)
   env, vec_env, runner, train_cfg = build(cfg)
+  # MuJoCo Warp's buffers are fixed when the env is built, and a policy overflows them only once it has learned
+  # the grasps, late in a run; MuJoCo C sizes its arena as it goes.
+  if env.backend == "warp":
+    for message in short_buffers(env.scenes, env.world_task_np, cfg.env.physics):
+      warnings.warn(message, stacklevel=2)
   progress = Progress()
   if resume_from is not None:
     data = load_checkpoint(resume_from)
