@@ -19,6 +19,8 @@
 #           first and last to see the drift of the machine between runs
 #   sweep   pretrain14 at 8192 worlds, env and raw physics: interleaved or grouped worlds, ccd_iterations 35 or CCD
 #   table   the performance table: 1024-16384 worlds, pretrain14 and airplane-fly1, training, rollout baseline
+#   mixed   pretrain14 against each of its 14 tasks as a batch of its own, at MIXED_ENVS worlds (default 8192),
+#           env and raw physics under the gpu preset's physics and buffers (`myodex bench --single-tasks`)
 #   train   the gpu preset on pretrain14 for TRAIN_SAMPLES samples (default 25.6 M) at TRAIN_ENVS worlds
 #           (TRAIN_ARGS adds flags; TRAIN_TIMEOUT stops it after so many seconds, and a later call with
 #           TRAIN_ARGS="--resume TRAIN_ROOT/prior" continues it, TRAIN_ROOT being a folder of the checkout that
@@ -91,6 +93,9 @@ for phase in "$@"; do
     table)
       $B --sizes 1024 4096 8192 16384 --task-sets pretrain14 airplane-fly1 --steps 20 --train-iterations 2 \
         ${TABLE_ARGS:-} --out "$res/table.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
+    mixed)
+      $B --sizes "${MIXED_ENVS:-8192}" --task-sets pretrain14 --single-tasks --steps 20 --repeats 2 --no-rollout-baseline \
+        --world-order grouped --nconmax 64 $PRESET --out "$res/mixed_${MIXED_ENVS:-8192}.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
     train)
       samples=${TRAIN_SAMPLES:-25600000}
       root=${TRAIN_ROOT:-$res/runs}

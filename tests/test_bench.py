@@ -259,3 +259,26 @@ def test_run_stats_refuses_a_directory_without_a_run(tmp_path, capsys):
   (tmp_path / "metrics.jsonl").write_text("")
   assert cli.main(["run-stats", str(tmp_path)]) == 2
   assert "holds no iteration yet" in capsys.readouterr().err
+
+
+def test_bench_times_each_task_of_a_mixed_batch_alone(tmp_path, capsys):
+  from myodex_warp import cli
+
+  out = tmp_path / "bench.json"
+  args = ["bench", "--device", "cpu", "--sizes", "2", "--task-sets", "cup-drink1,airplane-fly1", "--backends", "mujoco",
+          "--single-tasks", "--steps", "2", "--warmup", "1", "--no-rollout-baseline", "--out", str(out)]  # fmt: skip
+  assert cli.main(args) == 0
+  doc = json.loads(out.read_text())
+  speed = {r["tasks"]: r for r in doc["rows"]}
+  assert list(speed) == ["cup-drink1,airplane-fly1", "cup-drink1", "airplane-fly1"]
+  (entry,) = doc["mixed_over_single"]
+  assert (entry["tasks"], entry["nworld"], entry["backend"], entry["ntasks"]) == ("cup-drink1,airplane-fly1", 2, "mujoco", 2)
+  for key in ("env", "raw"):
+    mixed, cup, airplane = (speed[t][f"{key}_steps_per_s"] for t in speed)
+    harmonic = 2 / (1 / cup + 1 / airplane)
+    assert entry[f"{key}_single_harmonic"] == pytest.approx(harmonic, rel=1e-12)
+    assert entry[f"{key}_mixed_over_single"] == pytest.approx(mixed / harmonic, rel=1e-12)
+    fastest = "cup-drink1" if cup > airplane else "airplane-fly1"
+    assert entry[f"{key}_fastest_single"] == fastest
+    assert entry[f"{key}_mixed_over_fastest"] == pytest.approx(mixed / max(cup, airplane), rel=1e-12)
+  assert f"mixed over its 2 tasks' own batches (harmonic mean): env {entry['env_mixed_over_single']:.2f}" in capsys.readouterr().out

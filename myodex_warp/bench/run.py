@@ -14,9 +14,11 @@ meaningful; absolute numbers name the device they ran on. For each batch size an
   rollout       MuJoCo C `mujoco.rollout` on all CPU cores, the same scenes and the same control rate
   memory        peak GPU memory per world (CUDA only)
 
-and prints a table and writes JSON. Physics steps/s are control steps/s times 10. With `--repeats k` the env, raw
-and rollout timings of a batch alternate k times and the medians are reported (every sample is in the JSON): on
-a small CPU machine single timings move by 10-30 % from run to run.
+and prints a table and writes JSON. With `--single-tasks` each task of a mixed task set runs as a batch of its
+own as well, and the mixed batch's speed is given over theirs (`mixed_over_single`). Physics steps/s are
+control steps/s times 10. With `--repeats k` the env, raw and rollout timings of a batch alternate k times and
+the medians are reported (every sample is in the JSON): on a small CPU machine single timings move by 10-30 %
+from run to run.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from myodex_warp.envs.myodex_env import NU, MyoDexEnv, actions_to_ctrl
 from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp.terminations import TerminationCfg
 from myodex_warp.sim.physics import PhysicsCfg, check_ccd_block_dim, check_device
+from myodex_warp.tasks import registry
 
 
 @dataclass
@@ -86,6 +89,9 @@ class BenchArgs:
   whole step, the work that no step of MyoHand uses included."""
   world_order: str = "interleaved"
   """The env's `world_order` (interleaved or grouped), for env, raw and training."""
+  single_tasks: bool = False
+  """Also time each task of every task set that mixes several as a batch of its own, at the same sizes, and
+  report each mixed batch's env and raw speed over its tasks' (`mixed_over_single` of the JSON)."""
 
 
 def timed(fn, calls: int, sync) -> float:
@@ -245,7 +251,6 @@ class RolloutTimer:
     from myodex_warp.envs.myodex_env import assign_worlds
     from myodex_warp.sim import mixed as mixed_lib
     from myodex_warp.sim.scene import load_task
-    from myodex_warp.tasks import registry
 
     self.tasks, self.nworld, self.args = tasks, min(nworld, args.rollout_max_worlds), args
     nworld = self.nworld
@@ -348,8 +353,13 @@ def main(args: BenchArgs) -> dict:
   if args.repeats < 1:
     raise MyoDexError(f"--repeats must be at least 1, got {args.repeats}")
   check_ccd_block_dim(args.ccd_block_dim)
+  task_sets = list(args.task_sets)
+  if args.single_tasks:
+    for tasks in args.task_sets:
+      names = [t.name for t in registry.resolve(tasks)]
+      task_sets += [name for name in names if len(names) > 1 and name not in task_sets]
   rows = []
-  for tasks in args.task_sets:
+  for tasks in task_sets:
     for n in sizes:
       timers: list[EnvTimer | RolloutTimer] = [EnvTimer(tasks, n, device, backend, args) for backend in backends]
       if args.rollout_baseline:
@@ -372,10 +382,51 @@ def main(args: BenchArgs) -> dict:
         rows.append(bench_train(tasks, n, device, args))
         _print_row(rows[-1])
   result = {"machine": machine_info(device), "args": asdict(args), "rows": rows}
+  if args.single_tasks:
+    result["mixed_over_single"] = mixed_over_single(rows, args.task_sets)
+    for entry in result["mixed_over_single"]:
+      _print_mixed(entry)
   Path(args.out).parent.mkdir(parents=True, exist_ok=True)
   Path(args.out).write_text(json.dumps(result, indent=1))
   print(f"wrote {args.out}")
   return result
+
+
+def mixed_over_single(rows: list[dict], task_sets: tuple[str, ...]) -> list[dict]:
+  """Each mixed batch's env and raw speed against its tasks' own batches of the same size and backend.
+
+  Against their harmonic mean: the speed of the same worlds, in the mixed batch's equal shares, stepped as one
+  batch a task, one after another (`*_mixed_over_single`); and against the fastest task's batch, the cheapest
+  object's (`*_mixed_over_fastest`). A mixed batch steps every object's model in each world, so it is as fast
+  as the objects it holds and no faster (docs/performance.md).
+  """
+  timed = {(r["tasks"], r["nworld"], r["backend"]): r for r in rows if "raw_steps_per_s" in r}
+  out = []
+  for tasks in task_sets:
+    names = [t.name for t in registry.resolve(tasks)]
+    if len(names) < 2:
+      continue
+    for (batch, n, backend), mixed in timed.items():
+      if batch != tasks:
+        continue
+      singles = {name: timed[(name, n, backend)] for name in names}
+      entry = {"tasks": tasks, "nworld": n, "backend": backend, "ntasks": len(names)}
+      for key in ("env", "raw"):
+        speeds = {name: r[f"{key}_steps_per_s"] for name, r in singles.items()}
+        harmonic = len(speeds) / sum(1 / v for v in speeds.values())
+        fastest = max(speeds, key=speeds.get)
+        entry[f"{key}_single_harmonic"] = harmonic
+        entry[f"{key}_mixed_over_single"] = mixed[f"{key}_steps_per_s"] / harmonic
+        entry[f"{key}_fastest_single"] = fastest
+        entry[f"{key}_mixed_over_fastest"] = mixed[f"{key}_steps_per_s"] / speeds[fastest]
+      out.append(entry)
+  return out
+
+
+def _print_mixed(entry: dict) -> None:
+  print(f"{entry['tasks'][:24]:<24} {entry['nworld']:>6} {entry['backend']:<8} mixed over its {entry['ntasks']} tasks' own batches "
+        f"(harmonic mean): env {entry['env_mixed_over_single']:.2f}, raw {entry['raw_mixed_over_single']:.2f}; over the fastest "
+        f"({entry['env_fastest_single']}): env {entry['env_mixed_over_fastest']:.2f}")
 
 
 def _print_row(row: dict) -> None:
