@@ -172,6 +172,12 @@ def set_options(model: mujoco.MjModel, ccd_iterations: int | None = None, multic
     model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MULTICCD
 
 
+def several_contacts(obj: str, multiccd: bool, multiccd_objects: Sequence[str]) -> bool:
+  """Whether the worlds of object `obj` step with several contacts per convex pair: every object's with
+  `multiccd` on, those of `multiccd_objects` with it off (`PhysicsCfg.several_contacts` asks this)."""
+  return multiccd or obj in multiccd_objects
+
+
 def world_models(
   mixed: MixedModel, ccd_iterations: int | None = None, multiccd: bool = True, multiccd_objects: Sequence[str] = ()
 ) -> list[mujoco.MjModel]:
@@ -182,7 +188,7 @@ def world_models(
   """
   models = [copy.copy(single) for single in mixed.singles]
   for obj, model in zip(mixed.objects, models):
-    set_options(model, ccd_iterations, multiccd or obj in multiccd_objects)
+    set_options(model, ccd_iterations, several_contacts(obj, multiccd, multiccd_objects))
   return [models[o] for o in mixed.world_object]
 
 

@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from myodex_warp.errors import MyoDexError
-from myodex_warp.sim.mixed import MixedModel, put_mixed, set_options, world_models, world_subset
+from myodex_warp.sim.mixed import MixedModel, put_mixed, set_options, several_contacts, world_models, world_subset
 
 
 @dataclass
@@ -98,7 +98,7 @@ class PhysicsCfg:
 
   def several_contacts(self, obj: str) -> bool:
     """Whether the worlds of object `obj` step with several contacts per convex pair."""
-    return self.multiccd or obj in self.multiccd_objects
+    return several_contacts(obj, self.multiccd, self.multiccd_objects)
 
   def rows(self, several: bool) -> int:
     """Constraint rows per world on MuJoCo Warp of the worlds with several contacts per pair, or with one."""
