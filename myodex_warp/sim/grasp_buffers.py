@@ -62,7 +62,7 @@ def short_buffers(scenes: Sequence[TaskScene], world_task: np.ndarray, cfg: Phys
     scene, multiccd, count = scenes[t], several[t], counts[t]
     rows = cfg.rows(multiccd)
     if count["nefc_max"] > rows:
-      option = "multiccd_njmax" if multiccd and cfg.multiccd_njmax is not None else "njmax"
+      option = cfg.rows_option(multiccd)
       messages.append(
         f"the reference grasps of {scene.name} need {count['nefc_max']} constraint rows a world with "
         f"{'several contacts' if multiccd else 'one contact'} per pair, more than the {rows} that physics.{option} "

@@ -104,6 +104,10 @@ class PhysicsCfg:
     """Constraint rows per world on MuJoCo Warp of the worlds with several contacts per pair, or with one."""
     return (self.multiccd_njmax or self.njmax) if several else self.njmax
 
+  def rows_option(self, several: bool) -> str:
+    """The option that sets `rows(several)`, as overflow messages and warnings name it."""
+    return "multiccd_njmax" if several and self.multiccd_njmax is not None else "njmax"
+
 
 CCD_BLOCK_DIMS = (32, 64, 96, 128, 160, 192, 224, 256)
 
@@ -618,7 +622,7 @@ def make_physics(mixed: MixedModel, device: str, cfg: PhysicsCfg) -> WarpPhysics
   several = dataclasses.replace(one, multiccd=True, njmax=cfg.rows(several=True))
   # Named in overflow messages, so that they say which worlds overflowed and which option sizes their rows.
   kept = {"label": "" if cfg.multiccd else "of " + ", ".join(cfg.multiccd_objects)}
-  kept["njmax_option"] = "njmax" if cfg.multiccd_njmax is None else "multiccd_njmax"
+  kept["njmax_option"] = cfg.rows_option(several=True)
   if keep.all():
     return WarpPhysics(mixed, device, several, **kept)
   return GroupedPhysics(
