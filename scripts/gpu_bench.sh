@@ -20,7 +20,9 @@
 #   sweep   pretrain14 at 8192 worlds, env and raw physics: interleaved or grouped worlds, ccd_iterations 35 or CCD
 #   table   the performance table: 1024-16384 worlds, pretrain14 and airplane-fly1, training, rollout baseline
 #   mixed   pretrain14 against each of its 14 tasks as a batch of its own, at MIXED_ENVS worlds (default 8192),
-#           env and raw physics under the gpu preset's physics and buffers (`myodex bench --single-tasks`)
+#           env and raw physics under the gpu preset's physics and buffers (`myodex bench --single-tasks`; a
+#           task whose batch overflows them is timed again with doubled buffers); MIXED_ARGS adds flags, e.g.
+#           --concurrent-groups, and MIXED_NAME suffixes the JSON file's name
 #   train   the gpu preset on pretrain14 for TRAIN_SAMPLES samples (default 25.6 M) at TRAIN_ENVS worlds
 #           (TRAIN_ARGS adds flags; TRAIN_TIMEOUT stops it after so many seconds, and a later call with
 #           TRAIN_ARGS="--resume TRAIN_ROOT/prior" continues it, TRAIN_ROOT being a folder of the checkout that
@@ -95,7 +97,7 @@ for phase in "$@"; do
         ${TABLE_ARGS:-} --out "$res/table.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
     mixed)
       $B --sizes "${MIXED_ENVS:-8192}" --task-sets pretrain14 --single-tasks --steps 20 --repeats 2 --no-rollout-baseline \
-        --world-order grouped --nconmax 64 $PRESET --out "$res/mixed_${MIXED_ENVS:-8192}.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
+        --world-order grouped --nconmax 64 $PRESET ${MIXED_ARGS:-} --out "$res/mixed_${MIXED_ENVS:-8192}${MIXED_NAME:+_$MIXED_NAME}.json" 2>&1 | grep -v "^Module" | tee -a "$res/log.txt" ;;
     train)
       samples=${TRAIN_SAMPLES:-25600000}
       root=${TRAIN_ROOT:-$res/runs}

@@ -165,7 +165,8 @@ def _write_run(run_dir: Path, cfg, records: list[dict]) -> None:
   run_dir.mkdir()
   (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg)))
   (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
-  (run_dir / "versions.json").write_text(json.dumps({"git": "0123456789abcdef"}))
+  resumes = [{"iteration": 1, "git": "fedcba9876543210", "torch": "2.13.0"}]
+  (run_dir / "versions.json").write_text(json.dumps({"git": "0123456789abcdef", "resumes": resumes}))
 
 
 def test_run_stats_of_a_grouped_run_that_stopped_early(tmp_path, capsys):
@@ -197,6 +198,7 @@ def test_run_stats_of_a_grouped_run_that_stopped_early(tmp_path, capsys):
   # The one iteration left at the last one's 4 s.
   assert (stats["remaining_s_at_last_pace"], stats["projected_training_s"]) == (4.0, 10.0)
   assert stats["overflowed_iterations"] == [2] and stats["git"] == "0123456789abcdef"
+  assert stats["resumes"] == [{"iteration": 1, "git": "fedcba9876543210"}]
   one, several = stats["buffers"]
   # The gpu preset's rows (480 with one contact, 960 with several) and 64 slots a world × 4 worlds per group.
   assert one == {
@@ -210,7 +212,7 @@ def test_run_stats_of_a_grouped_run_that_stopped_early(tmp_path, capsys):
   text = capsys.readouterr().out
   assert "(git 0123456): 2 of 3 iterations, 40 of 60 samples (4 worlds × 5 steps)" in text
   assert "1 iteration left, at the last one's pace: 4.0 s more, 10.0 s (0.2 min) of training in all" in text
-  assert "iterations whose physics buffers overflowed: 2\n" in text
+  assert "iterations whose physics buffers overflowed: 2\n" in text and "resumed at iteration 1 (git fedcba9)" in text
   assert "990 of 960 (2)" in text and "200 of 256 (1)" in text
 
 
@@ -282,3 +284,27 @@ def test_bench_times_each_task_of_a_mixed_batch_alone(tmp_path, capsys):
     assert entry[f"{key}_fastest_single"] == fastest
     assert entry[f"{key}_mixed_over_fastest"] == pytest.approx(mixed / max(cup, airplane), rel=1e-12)
   assert f"mixed over its 2 tasks' own batches (harmonic mean): env {entry['env_mixed_over_single']:.2f}" in capsys.readouterr().out
+
+
+def test_bench_times_an_overflowing_task_again_with_doubled_buffers(tmp_path, capsys):
+  from myodex_warp import cli
+
+  # Warp's CPU device at 10 contacts a world: each pre-grasp alone needs more broadphase slots, airplane 68 of
+  # the 80 that two doublings give two worlds, the cup 88.
+  out = tmp_path / "bench.json"
+  args = ["bench", "--device", "cpu", "--sizes", "2", "--task-sets", "airplane-fly1,cup-drink1", "--backends", "warp",
+          "--single-tasks", "--steps", "2", "--warmup", "1", "--no-rollout-baseline", "--nconmax", "10", "--njmax", "100",
+          "--out", str(out)]  # fmt: skip
+  with pytest.warns(UserWarning, match="MuJoCo Warp buffers overflowed"):
+    assert cli.main(args) == 0
+  rows = {r["tasks"]: r for r in json.loads(out.read_text())["rows"]}
+  assert list(rows) == ["airplane-fly1,cup-drink1", "airplane-fly1", "cup-drink1"]
+  mixed, airplane, cup = rows.values()
+  assert mixed["buffers"] == {"nconmax": 10, "njmax": 100, "multiccd_njmax": None} and mixed["overflow"]
+  assert airplane["buffers"] == {"nconmax": 40, "njmax": 400, "multiccd_njmax": None} and not airplane["overflow"]
+  assert cup["buffers"] == airplane["buffers"] and cup["overflow"]
+  (entry,) = json.loads(out.read_text())["mixed_over_single"]
+  assert entry["overflowed"] == ["airplane-fly1,cup-drink1", "cup-drink1"]
+  printed = capsys.readouterr().out
+  assert "airplane-fly1: its buffers overflowed; timing it again with nconmax 20, njmax 200, multiccd_njmax None" in printed
+  assert "not comparable, these batches overflowed: airplane-fly1,cup-drink1, cup-drink1" in printed

@@ -1,7 +1,8 @@
 """On a CUDA GPU: a control step of the env and of its rsl-rl adapter never synchronises with the host, the
 block size of the convex-collision kernels changes how the GPU schedules them, not the physics,
-`PhysicsCfg.multiccd` and `multiccd_objects` reach the CUDA collision kernels, and the captured graph skips the kernels whose work
-no step uses and nothing else.
+`PhysicsCfg.multiccd` and `multiccd_objects` reach the CUDA collision kernels, the captured graph skips the kernels whose work
+no step uses and nothing else, and groups stepped side by side on streams of their own read their controls and hand back their
+state as they do one after the other.
 
 A synchronisation inside a step (a `.item()`, a tensor built from Python data, boolean-mask indexing) stalls
 the CPU until the GPU has finished the physics graph, and the GPU then idles while the CPU launches the rest of
@@ -162,3 +163,42 @@ def test_multiccd_objects_reach_their_own_cuda_graph():
     grouped.step()
   assert all(group._graph is not None for group in grouped.groups)
   assert torch.isfinite(grouped.qpos).all() and not torch.equal(grouped.qpos, qpos.to(grouped.qpos.dtype))
+
+
+def test_concurrent_groups_keep_their_order_with_the_env():
+  # Muscle activation dynamics read only act and ctrl, so act is the same whatever order the contacts come in: a
+  # group that stepped before its controls were copied would be off by a whole control step's change. The
+  # gathered tensors must equal each group's own once the device is idle, or the gather read a group mid-step.
+  nworld = 512
+  mixed = mixed_lib.build_mixed(("airplane", "wineglass"), np.arange(nworld) % 2)
+  pre_grasps = [torch.tensor(load_task(t).qpos_init) for t in ("airplane-fly1", "wineglass-drink2")]
+  qpos = torch.stack(pre_grasps * (nworld // 2)).cuda()
+  everywhere = torch.ones(nworld, dtype=torch.bool, device="cuda")
+  generator = torch.Generator(device="cuda").manual_seed(0)
+  ctrl = torch.rand(4, nworld, mixed.model.nu, device="cuda", generator=generator)
+  cfg = PhysicsCfg(ccd_iterations=16, multiccd=False, multiccd_objects=("wineglass",))
+  states = {}
+  for concurrent in (False, True):
+    physics = make_physics(mixed, "cuda", dataclasses.replace(cfg, concurrent_groups=concurrent))
+    physics.set_state(everywhere, qpos, torch.zeros(nworld, physics.qvel.shape[1], device="cuda"))
+    # The first step compiles and captures, which synchronises by design.
+    physics.ctrl.copy_(ctrl[0])
+    physics.step()
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+      for step_ctrl in ctrl[1:]:
+        physics.ctrl.copy_(step_ctrl)
+        physics.step()
+    finally:
+      torch.cuda.set_sync_debug_mode("default")
+    torch.cuda.synchronize()
+    states[concurrent] = physics
+  concurrent, sequential = states[True], states[False]
+  assert [g._stream is None for g in concurrent.groups] == [True, False]
+  assert all(g._stream is None for g in sequential.groups)
+  assert not torch.equal(concurrent.act, torch.zeros_like(concurrent.act))
+  torch.testing.assert_close(concurrent.act, sequential.act, rtol=0, atol=1e-6)
+  for group, index in zip(concurrent.groups, concurrent._index):
+    for name in ("qpos", "act", "xipos"):
+      assert torch.equal(getattr(concurrent, name)[index], getattr(group, name)), name

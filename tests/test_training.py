@@ -142,6 +142,11 @@ def test_multitask_writes_run_and_resumes(prior, runs):
   data = runner_lib.load_checkpoint(run_dir / "latest.pt")
   assert (data["iter"], data["infos"]["samples"]) == (4, 4 * SAMPLES)
   assert (run_dir / "model_4.pt").is_file()
+  # The resuming process's versions are kept beside those of the process that started the run.
+  recorded = json.loads((run_dir / "versions.json").read_text())
+  assert {k: recorded[k] for k in versions} == versions
+  (resume,) = recorded["resumes"]
+  assert resume["iteration"] == 2 and set(resume) == set(versions) | {"iteration"}
 
 
 def test_existing_run_needs_resume(prior, runs):

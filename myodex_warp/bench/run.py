@@ -15,7 +15,8 @@ meaningful; absolute numbers name the device they ran on. For each batch size an
   memory        peak GPU memory per world (CUDA only)
 
 and prints a table and writes JSON. With `--single-tasks` each task of a mixed task set runs as a batch of its
-own as well, and the mixed batch's speed is given over theirs (`mixed_over_single`). Physics steps/s are
+own as well (timed again with doubled buffers if they overflow, up to twice; each row names its `buffers`), and
+the mixed batch's speed is given over theirs (`mixed_over_single`). Physics steps/s are
 control steps/s times 10. With `--repeats k` the env, raw and rollout timings of a batch alternate k times and
 the medians are reported (every sample is in the JSON): on a small CPU machine single timings move by 10-30 %
 from run to run.
@@ -29,7 +30,7 @@ import math
 import os
 import platform
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -87,6 +88,9 @@ class BenchArgs:
   skip_unused_kernels: bool = True
   """`PhysicsCfg.skip_unused_kernels` for env, raw and training: `--no-skip-unused-kernels` times MuJoCo Warp's
   whole step, the work that no step of MyoHand uses included."""
+  concurrent_groups: bool = False
+  """`PhysicsCfg.concurrent_groups` for env, raw and training: the groups of a batch that holds
+  `multiccd_objects` and other objects step side by side on CUDA streams of their own."""
   world_order: str = "interleaved"
   """The env's `world_order` (interleaved or grouped), for env, raw and training."""
   single_tasks: bool = False
@@ -129,6 +133,7 @@ def _physics_cfg(backend: str, args: BenchArgs) -> PhysicsCfg:
     multiccd_objects=tuple(args.multiccd_objects),
     multiccd_njmax=args.multiccd_njmax,
     skip_unused_kernels=args.skip_unused_kernels,
+    concurrent_groups=args.concurrent_groups,
   )
 
 
@@ -191,6 +196,7 @@ class EnvTimer:
     row["env_over_raw"] = row["env_steps_per_s"] / row["raw_steps_per_s"]
     overflow = p.overflow()
     row["overflow"] = overflow.messages
+    row["buffers"] = {"nconmax": args.nconmax, "njmax": args.njmax, "multiccd_njmax": args.multiccd_njmax}
     row["ncon_max_total"] = overflow.ncon_max
     row["nefc_max"] = overflow.nefc_max
     # The env's own work: the same steps with the physics call left out (the state then stays at the pre-grasp).
@@ -343,6 +349,39 @@ def _nvidia_driver() -> str:
   return run.stdout.strip().splitlines()[0] if run.returncode == 0 and run.stdout.strip() else "unknown"
 
 
+# How often a task's own batch (`--single-tasks`) is timed again with doubled buffers after an overflow.
+SINGLE_REFITS = 2
+
+
+def time_batch(tasks: str, n: int, device: str, backends: tuple[str, ...], args: BenchArgs) -> list[dict]:
+  """The rows of one batch: each backend's env and raw physics, and the rollout baseline if asked for."""
+  timers: list[EnvTimer | RolloutTimer] = [EnvTimer(tasks, n, device, backend, args) for backend in backends]
+  if args.rollout_baseline:
+    timers.append(RolloutTimer(tasks, n, args))
+  # Alternating the measurements spreads a slow spell of the machine over all of them.
+  for _ in range(args.repeats):
+    for timer in timers:
+      timer.sample()
+  rows = []
+  for timer in timers:
+    rows.append(timer.row())
+    _print_row(rows[-1])
+  # The batch's buffers go back to the memory pools before the next batch is built and measured. torch's
+  # cached blocks are returned to the driver as well: MuJoCo Warp allocates from Warp's own pool and cannot
+  # use them, and at 32768 worlds the training row's env did not fit beside the cache of the timed one.
+  del timers
+  gc.collect()
+  if device.startswith("cuda"):
+    torch.cuda.empty_cache()
+  return rows
+
+
+def doubled_buffers(args: BenchArgs) -> BenchArgs:
+  """`args` with twice the contacts and constraint rows per world."""
+  rows = None if args.multiccd_njmax is None else 2 * args.multiccd_njmax
+  return replace(args, nconmax=2 * args.nconmax, njmax=2 * args.njmax, multiccd_njmax=rows)
+
+
 def main(args: BenchArgs) -> dict:
   device = check_device(args.device)
   on_cuda = device.startswith("cuda")
@@ -358,26 +397,23 @@ def main(args: BenchArgs) -> dict:
     for tasks in args.task_sets:
       names = [t.name for t in registry.resolve(tasks)]
       task_sets += [name for name in names if len(names) > 1 and name not in task_sets]
+  singles = set(task_sets) - set(args.task_sets)
   rows = []
   for tasks in task_sets:
     for n in sizes:
-      timers: list[EnvTimer | RolloutTimer] = [EnvTimer(tasks, n, device, backend, args) for backend in backends]
-      if args.rollout_baseline:
-        timers.append(RolloutTimer(tasks, n, args))
-      # Alternating the measurements spreads a slow spell of the machine over all of them.
-      for _ in range(args.repeats):
-        for timer in timers:
-          timer.sample()
-      for timer in timers:
-        rows.append(timer.row())
-        _print_row(rows[-1])
-      # The batch's buffers go back to the memory pools before the next batch is built and measured. torch's
-      # cached blocks are returned to the driver as well: MuJoCo Warp allocates from Warp's own pool and cannot
-      # use them, and at 32768 worlds the training row's env did not fit beside the cache of the timed one.
-      del timers
-      gc.collect()
-      if on_cuda:
-        torch.cuda.empty_cache()
+      batch = time_batch(tasks, n, device, backends, args)
+      # A task's own batch is what its mixed batch is measured against, so it must not overflow. All its worlds
+      # hold the same grasp, while in a mixed batch the busy worlds borrow the slots that the others leave free,
+      # so the buffers that fit the mixed batch may not fit a task alone (mug-drink3 at 8192 worlds).
+      fitted = args
+      for _ in range(SINGLE_REFITS):
+        if tasks not in singles or not any(r.get("overflow") for r in batch):
+          break
+        fitted = doubled_buffers(fitted)
+        print(f"{tasks}: its buffers overflowed; timing it again with nconmax {fitted.nconmax}, njmax {fitted.njmax}, "
+              f"multiccd_njmax {fitted.multiccd_njmax}")  # fmt: skip
+        batch = time_batch(tasks, n, device, backends, fitted)
+      rows += batch
       if args.train_iterations > 0:
         rows.append(bench_train(tasks, n, device, args))
         _print_row(rows[-1])
@@ -411,6 +447,8 @@ def mixed_over_single(rows: list[dict], task_sets: tuple[str, ...]) -> list[dict
         continue
       singles = {name: timed[(name, n, backend)] for name in names}
       entry = {"tasks": tasks, "nworld": n, "backend": backend, "ntasks": len(names)}
+      # The batches whose buffers overflowed even so: their speeds are of wrong physics, and so is the ratio.
+      entry["overflowed"] = [name for name, r in {tasks: mixed, **singles}.items() if r.get("overflow")]
       for key in ("env", "raw"):
         speeds = {name: r[f"{key}_steps_per_s"] for name, r in singles.items()}
         harmonic = len(speeds) / sum(1 / v for v in speeds.values())
@@ -426,7 +464,8 @@ def mixed_over_single(rows: list[dict], task_sets: tuple[str, ...]) -> list[dict
 def _print_mixed(entry: dict) -> None:
   print(f"{entry['tasks'][:24]:<24} {entry['nworld']:>6} {entry['backend']:<8} mixed over its {entry['ntasks']} tasks' own batches "
         f"(harmonic mean): env {entry['env_mixed_over_single']:.2f}, raw {entry['raw_mixed_over_single']:.2f}; over the fastest "
-        f"({entry['env_fastest_single']}): env {entry['env_mixed_over_fastest']:.2f}")
+        f"({entry['env_fastest_single']}): env {entry['env_mixed_over_fastest']:.2f}"
+        + (f"; not comparable, these batches overflowed: {', '.join(entry['overflowed'])}" if entry["overflowed"] else ""))
 
 
 def _print_row(row: dict) -> None:

@@ -96,6 +96,7 @@ def run_stats(run_dir: str | Path) -> dict:
   stats = {
     "run": str(run_dir),
     "git": versions.get("git"),
+    "resumes": [{"iteration": r["iteration"], "git": r.get("git")} for r in versions.get("resumes", [])],
     "tasks": list(cfg.env.tasks),
     "num_envs": cfg.env.num_envs,
     "num_steps_per_env": cfg.runner.num_steps_per_env,
@@ -131,6 +132,8 @@ def print_stats(stats: dict) -> None:
         f"{s['samples']:,} of {s['total_samples']:,} samples ({s['num_envs']} worlds × {s['num_steps_per_env']} steps)")
   print(f"  training {s['training_s']:.1f} s ({s['training_s'] / 60:.1f} min), {s['samples_per_s']:,.0f} samples/s on the "
         f"whole; iteration 1 {s['first_samples_per_s']:,.0f}, iteration {s['iterations']} {s['last_samples_per_s']:,.0f}")
+  for r in s["resumes"]:
+    print(f"  resumed at iteration {r['iteration']} (git {(r['git'] or 'unknown')[:7]})")
   left = s["total_iterations"] - s["iterations"]
   if left > 0:
     print(f"  {left} iteration{'s' if left > 1 else ''} left, at the last one's pace: {s['remaining_s_at_last_pace']:.1f} s "

@@ -90,6 +90,11 @@ class PhysicsCfg:
   Warp's whole step."""
   graph: bool = True
   """Capture the control step in a CUDA graph (CUDA only)."""
+  concurrent_groups: bool = False
+  """On CUDA, step the groups of `GroupedPhysics` (the worlds of `multiccd_objects` beside the others) side by
+  side, each on a CUDA stream of its own, instead of one after the other on one stream. A group of a few
+  thousand worlds leaves most of the GPU idle on its own; beside the other group it fills what that one leaves.
+  It changes only the order in which the GPU runs the two groups' kernels, not the physics."""
   compile_workers: int | None = None
   """Threads that compile MuJoCo Warp's kernels side by side before the first step (None: one per CPU core;
   1 compiles them one after another at their first launch, as Warp does by itself)."""
@@ -206,7 +211,8 @@ class WarpPhysics:
   The worlds share one buffer of contacts and broadphase pairs, `naconmax` slots (None: `cfg.nconmax` for each
   world); a group of a larger batch passes the whole batch's, and `label` (e.g. "of wineglass") and
   `njmax_option` say in its overflow messages which worlds overflowed and which option sizes their constraint
-  rows (see `GroupedPhysics`).
+  rows (see `GroupedPhysics`). `own_stream` puts all of its device work on a CUDA stream of its own, so that it
+  can run beside another group's (on the CPU it changes nothing).
   """
 
   def __init__(
@@ -217,6 +223,7 @@ class WarpPhysics:
     naconmax: int | None = None,
     label: str = "",
     njmax_option: str = "njmax",
+    own_stream: bool = False,
   ):
     import mujoco_warp as mjw
     import warp as wp
@@ -248,7 +255,8 @@ class WarpPhysics:
     wp.config.quiet = True
     wp.init()
     self._wp_device = wp.get_device(device)
-    with wp.ScopedDevice(self._wp_device):
+    self._stream = wp.Stream(self._wp_device) if own_stream and self._wp_device.is_cuda else None
+    with self._scope():
       self.m = put_mixed(mixed, self._wp_device)
       if cfg.ccd_block_dim is not None:
         self.m.block_dim.convex_ccd = cfg.ccd_block_dim
@@ -273,6 +281,18 @@ class WarpPhysics:
     self._graph = None
     self._use_graph = cfg.graph and self._wp_device.is_cuda
 
+  def _scope(self):
+    """The device, and this physics' own stream if it has one, for the Warp work inside the context.
+
+    Warp's streams are blocking: their work waits for what torch queued before it on the legacy default
+    stream, and torch's later work waits for theirs. That orders the env's writes of `ctrl`, the step and the
+    reads of its state without events. The own stream does not wait for the device's current stream on entry
+    (`sync_enter=False`), since that is where the other group was just launched.
+    """
+    if self._stream is None:
+      return self._wp.ScopedDevice(self._wp_device)
+    return self._wp.ScopedStream(self._stream, sync_enter=False)
+
   def _substeps(self) -> None:
     with self._skipping():
       for _ in range(self.cfg.nsubstep):
@@ -284,7 +304,7 @@ class WarpPhysics:
 
   def step(self) -> None:
     wp = self._wp
-    with wp.ScopedDevice(self._wp_device):
+    with self._scope():
       if not self._use_graph:
         self._substeps()
         return
@@ -312,7 +332,7 @@ class WarpPhysics:
 
   def forward(self) -> None:
     """Recomputes the kinematics of the current qpos of every world."""
-    with self._wp.ScopedDevice(self._wp_device):
+    with self._scope():
       self._mjw.kinematics(self.m, self.d)
 
   def overflow(self) -> Overflow:
@@ -324,12 +344,13 @@ class WarpPhysics:
     """
     from mujoco_warp._src.types import OverflowType
 
-    flags = int(np.bitwise_or.reduce(self.d.overflow.numpy()))
-    self.d.overflow.zero_()
+    with self._scope():
+      flags = int(np.bitwise_or.reduce(self.d.overflow.numpy()))
+      self.d.overflow.zero_()
+      ncollision, nacon, nefc = (int(peak.numpy().max()) for peak in self._peaks)
+      for peak in self._peaks:
+        peak.zero_()
     flags &= ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
-    ncollision, nacon, nefc = (int(peak.numpy().max()) for peak in self._peaks)
-    for peak in self._peaks:
-      peak.zero_()
     out = Overflow(ncon_max=nacon, nefc_max=nefc, ncollision_max=ncollision)
     if flags:
       out.overflowed = True
@@ -529,10 +550,10 @@ class GroupedPhysics:
 
   MuJoCo Warp reads options such as `mjDSBL_MULTICCD` once for a whole model, so worlds that need another
   setting step as a model of their own: the same mixed MjModel, their rows of its per-world fields
-  (`mixed.world_subset`). `step()` hands each group its rows of `ctrl`, steps the groups one after another on
-  the same stream and gathers their state into the tensors; `set_state` and `forward` go to every group. The
-  tensors are copies of the groups' state, not views: write `ctrl` before a step and set the state with
-  `set_state`, as the env does.
+  (`mixed.world_subset`). `step()` hands each group its rows of `ctrl`, steps the groups (one after another on
+  the same stream, or side by side on streams of their own with `PhysicsCfg.concurrent_groups`) and gathers
+  their state into the tensors; `set_state` and `forward` go to every group. The tensors are copies of the
+  groups' state, not views: write `ctrl` before a step and set the state with `set_state`, as the env does.
 
   Each group keeps the whole batch's buffer of contacts and broadphase pairs, `nconmax × nworld` slots. In one
   batch the busy worlds borrow the slots the others leave free, and `nconmax` is sized from that total
@@ -550,9 +571,12 @@ class GroupedPhysics:
     if not np.array_equal(covered, np.arange(self.nworld)):
       raise MyoDexError(f"the groups' worlds must be each of the {self.nworld} worlds once")
     self.names = tuple(groups)
+    # The first group keeps the device's stream; with `concurrent_groups` each other one gets a stream of its own.
     self.groups = [
-      WarpPhysics(world_subset(mixed, worlds), device, cfg, naconmax=cfg.nconmax * self.nworld, **kwargs)
-      for worlds, cfg, kwargs in groups.values()
+      WarpPhysics(
+        world_subset(mixed, worlds), device, cfg, naconmax=cfg.nconmax * self.nworld, own_stream=k > 0 and cfg.concurrent_groups, **kwargs
+      )
+      for k, (worlds, cfg, kwargs) in enumerate(groups.values())
     ]
     self._index = [torch.as_tensor(worlds, device=self.groups[0].qpos.device) for worlds, _, _ in groups.values()]
     for name in TENSORS:
@@ -566,8 +590,11 @@ class GroupedPhysics:
         getattr(self, name).index_copy_(0, index, getattr(group, name))
 
   def step(self) -> None:
+    # Every group's controls first: a copy queued between two launches would wait for the first group's step
+    # and hold the second back until it ends.
     for group, index in zip(self.groups, self._index):
       group.ctrl.copy_(self.ctrl.index_select(0, index))
+    for group in self.groups:
       group.step()
     self._gather()
 

@@ -212,8 +212,9 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
     fine-tuning tasks more. Results do not depend on the buffers while nothing overflows, which training
     checks every iteration; `metrics.jsonl` records the most each iteration needed (`buffers`).
   On one H200 at 32000 worlds × 25 steps (`--env.num-envs 32000 --runner.num-steps-per-env 25`) the budget of
-  51.2 M samples, the paper's, took 14.2 min with rows at 480 for every world; on one H100 the first 36 of its
-  64 iterations with these buffers took 459 s with nothing overflowing, about 14.6 min for the whole budget.
+  51.2 M samples, the paper's, took 14.2 min with rows at 480 for every world; on one H100 with these buffers
+  it took 844 s of training, 14.65 min with startup, with nothing overflowing. The two groups step one after
+  the other, as in that run; `--env.physics.concurrent-groups` steps them side by side (docs/performance.md).
   Whether it learns as well as the paper preset has not been measured. A checkpoint every 10 iterations bounds
   what a crash loses to about 25 s of training at 4096 worlds and 2 minutes at 32000, whose whole budget is 64
   iterations; each checkpoint is 2.5 MB.

@@ -4,7 +4,8 @@ A run directory `<log_root>/<run_name>/` holds:
 
 - `config.json`: the resolved TrainCfg (`dataclasses.asdict`);
 - `versions.json`: python, torch, mujoco, mujoco_warp, warp and rsl_rl versions and the git revision (`dirty`
-  when the work tree has changes; "unknown" outside git);
+  when the work tree has changes; "unknown" outside git) of the process that started the run, and under
+  `resumes` those of each process that resumed it, with the `iteration` it resumed at;
 - TensorBoard event files, with the physics' buffer counts of `buffers` below (`Physics/ncon_max`,
   `Physics/nefc_max`, `Physics/ncollision_max`, and `Physics/<group>/nefc_max` and so on for worlds stepped in
   groups);
@@ -265,6 +266,14 @@ def _resumed_cfg(cfg: TrainCfg, run_dir: Path) -> TrainCfg:
   return cfg_lib.resolved(saved)
 
 
+def _record_resume(run_dir: Path, iteration: int) -> None:
+  # A resumed process may run other code or packages than the one that started the run; each one is kept.
+  path = run_dir / "versions.json"
+  recorded = json.loads(path.read_text()) if path.is_file() else {}
+  recorded.setdefault("resumes", []).append({"iteration": iteration, **versions()})
+  atomic_write_text(path, json.dumps(recorded, indent=2))
+
+
 def _truncate_metrics(path: Path, iteration: int) -> None:
   # Lines written after the checkpoint belong to iterations that the resumed run repeats.
   records = read_jsonl(path)
@@ -431,6 +440,7 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
     runner.load(str(resume_from), map_location=str(env.device))
     progress = Progress(**{k: data["infos"][k] for k in ("iteration", "samples", "wall_time")})
     _truncate_metrics(run_dir / METRICS, progress.iteration)
+    _record_resume(run_dir, progress.iteration)
     print(f"resuming {run_dir} at iteration {progress.iteration}, {progress.samples} samples")
   elif prior is not None:
     prior(runner, env)
