@@ -10,6 +10,7 @@ the step. torch's sync debug mode turns each such call into an error. Skipped wi
 """
 
 import dataclasses
+from contextlib import contextmanager
 
 import mujoco
 import mujoco_warp
@@ -28,6 +29,17 @@ from myodex_warp.sim.scene import load_task
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU")
 
 
+@contextmanager
+def no_host_sync():
+  """Turns every synchronisation with the host inside the block into an error (after waiting for the device)."""
+  torch.cuda.synchronize()
+  torch.cuda.set_sync_debug_mode("error")
+  try:
+    yield
+  finally:
+    torch.cuda.set_sync_debug_mode("default")
+
+
 def test_steps_do_not_synchronise_with_the_host():
   # Episodes of two steps, so that resets happen inside the checked steps.
   env = MyoDexEnv(EnvCfg(tasks=("pretrain14",), num_envs=64, device="cuda", episode_length=2))
@@ -36,15 +48,11 @@ def test_steps_do_not_synchronise_with_the_host():
   actions = torch.rand(8, env.num_envs, NU, device="cuda", generator=generator) * 2 - 1
   # The first step compiles the kernels and captures the physics graph, which synchronises by design.
   env.step(actions[0])
-  torch.cuda.synchronize()
-  torch.cuda.set_sync_debug_mode("error")
-  try:
+  with no_host_sync():
     for a in actions[1:4]:
       env.step(a)
     for a in actions[4:]:
       vec.step(a)
-  finally:
-    torch.cuda.set_sync_debug_mode("default")
   torch.cuda.synchronize()
   assert env.step_count.max().item() <= 2
   assert torch.isfinite(env.obs["policy"]).all()
@@ -184,14 +192,10 @@ def test_concurrent_groups_keep_their_order_with_the_env():
     # The first step compiles and captures, which synchronises by design.
     physics.ctrl.copy_(ctrl[0])
     physics.step()
-    torch.cuda.synchronize()
-    torch.cuda.set_sync_debug_mode("error")
-    try:
+    with no_host_sync():
       for step_ctrl in ctrl[1:]:
         physics.ctrl.copy_(step_ctrl)
         physics.step()
-    finally:
-      torch.cuda.set_sync_debug_mode("default")
     torch.cuda.synchronize()
     states[concurrent] = physics
   concurrent, sequential = states[True], states[False]
