@@ -89,6 +89,20 @@ def test_reset_puts_every_world_at_its_pregrasp():
   assert torch.isfinite(obs["policy"]).all()
 
 
+@pytest.mark.parametrize("action, muscle_ctrl", [(0.0, 1.0 / (1.0 + math.exp(2.5))), (1.0, 1.0 / (1.0 + math.exp(-2.5))), (-1.0, 1.0 / (1.0 + math.exp(7.5)))])
+def test_muscles_get_myosuites_sigmoid_and_the_arm_the_raw_action(action, muscle_ctrl):
+  """The controls the physics steps with: MyoSuite's 1/(1 + exp(-5 (a - 0.5))) on the 39 muscles (actuators
+  6-44, after the arm mount's 6 position actuators), the raw action on the arm (SPEC §3)."""
+  env = make_env(tasks=("airplane-fly1",), num_envs=2)
+  env.step(torch.full((2, NU), action))
+  ctrl = env.physics.ctrl.numpy()
+  np.testing.assert_allclose(ctrl[:, 6:], muscle_ctrl, rtol=1e-6)
+  np.testing.assert_array_equal(ctrl[:, :6], action)
+  # The muscles' first-order activation moved towards the control, which a muscle given ctrl 0 would not do
+  # from act 0.
+  assert (env.physics.act.numpy() > 0).all()
+
+
 def test_reference_frame_is_held_after_the_end():
   """The shortest reference, 60 steps of zero action: the observed errors use frame min(k, N - 1)."""
   nframe = {t.name: load_reference(reference_path(t)).nframe for t in registry.all_tasks()}

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from myodex_warp.envs.config import EnvCfg
-from myodex_warp.envs.myodex_env import NU, MyoDexEnv, actions_to_ctrl
+from myodex_warp.envs.myodex_env import NU, MyoDexEnv, actions_to_ctrl, muscle_actuators
 from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp.terminations import TerminationCfg
 from myodex_warp.sim.physics import PhysicsCfg, check_ccd_block_dim, check_device
@@ -274,7 +274,7 @@ class RolloutTimer:
       mujoco.mj_getState(self.models[w], d, self.state[w], spec)
     # The env's timed actions (same seed) mapped to controls as the env maps them, held for 10 physics steps.
     actions = uniform_actions(args.warmup + args.steps, nworld)[args.warmup :]
-    muscle = torch.tensor(self.models[0].actuator_dyntype == mujoco.mjtDyn.mjDYN_MUSCLE)
+    muscle = torch.tensor(muscle_actuators(self.models[0]))
     ctrl = actions_to_ctrl(actions, muscle).permute(1, 0, 2).double().numpy()
     self.control = np.repeat(ctrl, 10, axis=1)
     self.pool = rollout.Rollout(nthread=self.nthread)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 import torch
 
@@ -67,6 +68,11 @@ def assign_worlds(ntask: int, num_envs: int, weights: tuple[float, ...] = (), or
   return grouped[np.argsort(position, kind="stable")]
 
 
+def muscle_actuators(model: mujoco.MjModel) -> np.ndarray:
+  """(nu,) bool: the actuators with muscle activation dynamics, which get MyoSuite's sigmoid of the action."""
+  return model.actuator_dyntype == mujoco.mjtDyn.mjDYN_MUSCLE
+
+
 def actions_to_ctrl(actions: torch.Tensor, muscle: torch.Tensor) -> torch.Tensor:
   """(..., 45) actions in [-1, 1] to controls: a sigmoid for the muscles (`muscle` (45,) bool), the raw value
   for the arm actuators, which MuJoCo clamps to their ctrlrange."""
@@ -106,8 +112,7 @@ class MyoDexEnv:
     self.model = self.mixed.model
     self.object_body = self.mixed.object_body
     self.wrist_body = self.model.body("lunate").id
-    muscle = self.model.actuator_dyntype == 2  # mjDYN_MUSCLE
-    self._muscle = torch.tensor(muscle, device=self.device)
+    self._muscle = torch.tensor(muscle_actuators(self.model), device=self.device)
     vocabulary = tuple(t.name for t in registry.split(cfg.observations.vocabulary))
     missing = [n for n in self.task_names if n not in vocabulary]
     if missing:
