@@ -104,7 +104,10 @@ def test_muscles_get_myosuites_sigmoid_and_the_arm_the_raw_action(action, muscle
 
 
 def test_reference_frame_is_held_after_the_end():
-  """The shortest reference, 60 steps of zero action: the observed errors use frame min(k, N - 1)."""
+  """The shortest reference, 60 steps of zero action: the observed errors use frame min(k, N - 1).
+
+  Under MyoSuite's targets the object's target is the reference file's position itself.
+  """
   nframe = {t.name: load_reference(reference_path(t)).nframe for t in registry.all_tasks()}
   name = min(nframe, key=nframe.get)
   terms = ("hand_qpos_err", "obj_com_err")
@@ -112,6 +115,7 @@ def test_reference_frame_is_held_after_the_end():
     tasks=(name,),
     num_envs=2,
     episode_length=60,
+    targets="myosuite",
     observations=obs_lib.ObservationCfg(policy=terms),
     terminations=TerminationCfg(object_fail=10.0, hand_fail=10.0),
   )

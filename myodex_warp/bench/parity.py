@@ -78,6 +78,8 @@ class ParityArgs:
   episode_length: int | None = None
   """Control steps per episode (default: the checkpoint's environment's)."""
   device: str = "cpu"
+  targets: str = ""
+  """`reachable` or `myosuite` (default: the checkpoint's; another setting warns)."""
   out: str | None = None
   """JSON output (default: parity_<candidate>.json beside the checkpoint, e.g. parity_ccd12_nomulticcd.json)."""
 
@@ -183,7 +185,7 @@ def parity(args: ParityArgs) -> dict:
   infos = data["infos"]
   names = tuple(t.name for t in registry.resolve(tuple(args.tasks) or tuple(infos["tasks"])))
   overrides = {"episode_length": args.episode_length} if args.episode_length is not None else {}
-  cfg = env_cfg_from_infos(infos, tasks=names, num_envs=len(names) * args.episodes, device=args.device, **overrides)
+  cfg = env_cfg_from_infos(infos, args.targets, tasks=names, num_envs=len(names) * args.episodes, device=args.device, **overrides)
   # The environment's observation-noise generator is not reseeded per run, so only a run without noise is
   # fixed by its seed alone; no noise is also the default level of `myodex eval`.
   cfg = dataclasses.replace(cfg, observations=dataclasses.replace(cfg.observations, noise_mm=0.0))

@@ -73,6 +73,8 @@ class BenchArgs:
   """Worlds of the rollout baseline at most: its throughput is flat beyond a few hundred worlds, and 16384
   worlds on 16 cores would take half a minute per timing."""
   out: str = "bench.json"
+  targets: str = "reachable"
+  """`reachable` or `myosuite` (EnvCfg.targets); with `episode_resets` it decides when episodes end."""
   nconmax: int = 160
   njmax: int = 600
   ccd_iterations: int | None = None
@@ -147,7 +149,7 @@ class EnvTimer:
   """
 
   def __init__(self, tasks: str, nworld: int, device: str, backend: str, args: BenchArgs):
-    cfg = EnvCfg(tasks=(tasks,), num_envs=nworld, device=device, physics=_physics_cfg(backend, args), world_order=args.world_order)
+    cfg = EnvCfg(tasks=(tasks,), num_envs=nworld, device=device, physics=_physics_cfg(backend, args), world_order=args.world_order, targets=args.targets)
     if not args.episode_resets:
       cfg.episode_length = args.warmup + 2 * args.steps + args.profile_steps + 1
       cfg.terminations = TerminationCfg(object_fail=math.inf, hand_fail=math.inf)

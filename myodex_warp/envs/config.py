@@ -28,6 +28,10 @@ class EnvCfg:
   device: str = "cpu"
   """`cpu`, `cuda` or `cuda:N`."""
   seed: int = 0
+  targets: str = "reachable"
+  """The object's target pose: `reachable` (its inertial frame's pose with the reference frame in the joints,
+  which a perfect tracker meets) or `myosuite` (MyoSuite 2.12.2's literal comparison, which a perfect replay
+  misses by 12-55 mm and about 2 rad). Rewards, terminations, metrics and observations all read it."""
   cache_dir: str | None = None
   """Asset cache directory (default: $MYODEX_WARP_CACHE or ~/.cache/myodex-warp)."""
   physics: PhysicsCfg = field(default_factory=PhysicsCfg)

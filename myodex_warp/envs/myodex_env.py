@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from myodex_warp.envs.config import EnvCfg
-from myodex_warp.errors import MyoDexError
+from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.mdp import observations as obs_lib
 from myodex_warp.mdp.context import StepContext, TaskTable, step_context, where_context
 from myodex_warp.mdp.metrics import EpisodeMetrics
@@ -34,7 +34,7 @@ from myodex_warp.mdp.rewards import compute_rewards
 from myodex_warp.mdp.terminations import object_lost
 from myodex_warp.sim import mixed as mixed_lib
 from myodex_warp.sim.physics import check_device, make_physics, resolve_backend
-from myodex_warp.sim.scene import TaskScene, load_task
+from myodex_warp.sim.scene import TARGETS, TaskScene, load_task
 from myodex_warp.tasks import registry
 
 NU = 45
@@ -100,6 +100,8 @@ class MyoDexEnv:
 
   def __init__(self, cfg: EnvCfg):
     self.cfg = cfg
+    if cfg.targets not in TARGETS:
+      raise unknown_value("targets", cfg.targets, TARGETS)
     self.device = check_device(cfg.device)
     self.backend = resolve_backend(cfg.physics.backend, self.device)
     self.scenes: list[TaskScene] = [load_task(t, cfg.cache_dir) for t in registry.resolve(cfg.tasks)]
@@ -118,7 +120,7 @@ class MyoDexEnv:
     if missing:
       raise MyoDexError(f"tasks {missing} are not in the observation vocabulary {cfg.observations.vocabulary!r}; use all90")
     self.vocab_size = len(vocabulary)
-    self.table = TaskTable.build(self.scenes, vocabulary, self.device)
+    self.table = TaskTable.build(self.scenes, vocabulary, self.device, cfg.targets)
     self.world_task = torch.tensor(self.world_task_np, device=self.device)
     self.step_count = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
     self.metrics = EpisodeMetrics(self.num_envs, len(self.scenes), cfg.episode_length, self.device)

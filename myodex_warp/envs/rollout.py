@@ -7,6 +7,7 @@ synergy recordings. A policy is `zero`, `random` (uniform in [-1, 1], seeded), a
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,9 +49,13 @@ def make_policy(env: MyoDexEnv, policy: str, actions: str | None = None, seed: i
     from tensordict import TensorDict
 
     from myodex_warp.training.evaluate import load_policy
-    from myodex_warp.training.runner import load_checkpoint
+    from myodex_warp.training.runner import checkpoint_targets, load_checkpoint
 
-    actor = load_policy(load_checkpoint(policy), env, policy)
+    data = load_checkpoint(policy)
+    trained = checkpoint_targets(data["infos"])
+    if trained != env.cfg.targets:
+      warnings.warn(f"checkpoint {policy} was trained with targets={trained!r} and runs here with targets={env.cfg.targets!r}", stacklevel=2)
+    actor = load_policy(data, env, policy)
     return lambda obs: actor(TensorDict(obs, batch_size=[n], device=env.device))
   raise MyoDexError(f"unknown policy {policy!r}; accepted: zero, random, or a checkpoint file (.pt)")
 
@@ -129,13 +134,15 @@ class RolloutArgs:
   physics: str = "auto"
   """auto, warp or mujoco."""
   seed: int = 0
+  targets: str = "reachable"
+  """`reachable` or `myosuite` (EnvCfg.targets)."""
   cache_dir: str | None = None
 
 
 def rollout_env(args: RolloutArgs) -> MyoDexEnv:
   from myodex_warp.sim.physics import PhysicsCfg
 
-  cfg = EnvCfg(tasks=(args.task,), num_envs=args.num_envs, device=args.device, seed=args.seed, cache_dir=args.cache_dir, physics=PhysicsCfg(backend=args.physics))
+  cfg = EnvCfg(tasks=(args.task,), num_envs=args.num_envs, device=args.device, seed=args.seed, targets=args.targets, cache_dir=args.cache_dir, physics=PhysicsCfg(backend=args.physics))
   return MyoDexEnv(cfg)
 
 

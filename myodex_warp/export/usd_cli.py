@@ -33,6 +33,8 @@ class ExportUsdArgs:
   device: str = "cpu"
   physics: str = "auto"
   seed: int = 0
+  targets: str = "reachable"
+  """`reachable` or `myosuite` (EnvCfg.targets); the target ghost shows the target it defines."""
   cache_dir: str | None = None
 
 
@@ -41,7 +43,7 @@ def main(args: ExportUsdArgs) -> dict:
     raise MyoDexError(f"--out {args.out!r} must end in one of {', '.join(EXTENSIONS)}")
   if args.worlds < 1:
     raise MyoDexError(f"--worlds must be at least 1, got {args.worlds}")
-  env = rollout_env(RolloutArgs(task=args.task, num_envs=args.worlds, steps=args.steps, device=args.device, physics=args.physics, seed=args.seed, cache_dir=args.cache_dir))
+  env = rollout_env(RolloutArgs(task=args.task, num_envs=args.worlds, steps=args.steps, device=args.device, physics=args.physics, seed=args.seed, targets=args.targets, cache_dir=args.cache_dir))
   policy_name = args.checkpoint or args.policy
   rec = run_rollout(env, make_policy(env, policy_name, seed=args.seed), args.steps)
   arrays = rec.arrays()
@@ -58,6 +60,7 @@ def main(args: ExportUsdArgs) -> dict:
       "policy": policy_name,
       "success": float(np.mean(success)),
       "steps": args.steps,
+      "targets": args.targets,
     },
   )
   info = export_usd(rollout, args.out)

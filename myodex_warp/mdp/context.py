@@ -29,7 +29,7 @@ class TaskTable:
   Attributes:
     names: the T task names.
     robot: (T, F, 29) target qpos[:29], padded by repeating the last frame.
-    object: (T, F, 7) target object position and quaternion.
+    object: (T, F, 7) target object position and quaternion (the position as `targets` defines it, TARGETS).
     nframe: (T,) frames of each reference.
     qpos_init: (T, nq) pre-grasp qpos, float64 so that MuJoCo C resets to it exactly.
     lift_z: (T,) lift-bonus height.
@@ -45,7 +45,7 @@ class TaskTable:
   vocab_index: torch.Tensor
 
   @staticmethod
-  def build(scenes: list[TaskScene], vocabulary: tuple[str, ...], device: str) -> TaskTable:
+  def build(scenes: list[TaskScene], vocabulary: tuple[str, ...], device: str, targets: str = "reachable") -> TaskTable:
     nframe_max = max(s.reference.nframe for s in scenes)
 
     def padded(arrays: list[np.ndarray]) -> torch.Tensor:
@@ -55,7 +55,7 @@ class TaskTable:
     return TaskTable(
       names=tuple(s.name for s in scenes),
       robot=padded([s.reference.robot for s in scenes]),
-      object=padded([s.reference.object for s in scenes]),
+      object=padded([s.object_targets(targets) for s in scenes]),
       nframe=torch.tensor([s.reference.nframe for s in scenes], device=device),
       qpos_init=torch.tensor(np.stack([s.qpos_init for s in scenes]), dtype=torch.float64, device=device),
       lift_z=torch.tensor([s.lift_z for s in scenes], dtype=torch.float32, device=device),

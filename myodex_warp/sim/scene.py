@@ -17,11 +17,11 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from myodex_warp.errors import MyoDexError
+from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.files import atomic_write_text
 from myodex_warp.sim import assets
 from myodex_warp.tasks import registry
-from myodex_warp.tasks.reference import NROBOT, Reference, load_reference, pregrasp_qpos
+from myodex_warp.tasks.reference import NROBOT, Reference, load_reference, pregrasp_qpos, reference_qpos
 
 SCENE_TEMPLATE = assets.PROJECT_ROOT / "assets" / "scene.xml"
 NARM = 6
@@ -29,6 +29,13 @@ NARM = 6
 LIFT_THRESHOLD = 0.02
 """The lift bonus needs object and target 2 cm above the object's resting COM height (MyoSuite's value)."""
 WRIST_BODY = "lunate"
+TARGETS = ("reachable", "myosuite")
+"""What the object's target pose is (SPEC §3). The task terms compare the object's inertial frame (its COM
+`xipos` and the orientation of `ximat`) with the target. `reachable`: the inertial frame's pose when a reference
+frame is written into the object's joints, which a perfect replay of the reference meets exactly. `myosuite`:
+MyoSuite 2.12.2's literal comparison with the frame's joint-space pose, which that replay misses by 12-55 mm in
+position and, on 88 of the 90 tasks, by 0.4-3.1 rad in orientation (the inertial frame's rotation from the body
+frame)."""
 
 
 def hand_dir(cache: str | os.PathLike | None = None) -> Path:
@@ -82,10 +89,33 @@ class TaskScene:
   wrist_body: int
   lift_z: float
   """Object COM height at qpos0 plus LIFT_THRESHOLD."""
+  reachable_pose: np.ndarray
+  """(nframe, 7) the object's inertial-frame pose, COM (xipos) and quaternion of ximat (w >= 0), with each
+  reference frame's hand and object pose in the joints."""
 
   @property
   def name(self) -> str:
     return self.task.name
+
+  def object_targets(self, targets: str) -> np.ndarray:
+    """(nframe, 7) the target object position and quaternion of each reference frame under `targets` (TARGETS)."""
+    if targets not in TARGETS:
+      raise unknown_value("targets", targets, TARGETS)
+    return self.reference.object if targets == "myosuite" else self.reachable_pose
+
+
+def inertial_poses(model: mujoco.MjModel, body: int, qpos: np.ndarray) -> np.ndarray:
+  """(n, 7) the inertial frame of `body`, COM (xipos) and quaternion of ximat with w >= 0, at each of the states
+  qpos (n, nq), by forward kinematics."""
+  data = mujoco.MjData(model)
+  out = np.empty((len(qpos), 7))
+  for i, q in enumerate(qpos):
+    data.qpos[:] = q
+    mujoco.mj_kinematics(model, data)
+    out[i, :3] = data.xipos[body]
+    mujoco.mju_mat2Quat(out[i, 3:], data.ximat[body])
+  out[:, 3:] *= np.where(out[:, 3:4] < 0, -1.0, 1.0)
+  return out
 
 
 def load_task(name: str | registry.TaskSpec, cache: str | os.PathLike | None = None) -> TaskScene:
@@ -107,6 +137,7 @@ def load_task(name: str | registry.TaskSpec, cache: str | os.PathLike | None = N
     object_body=object_body,
     wrist_body=model.body(WRIST_BODY).id,
     lift_z=lift_z,
+    reachable_pose=inertial_poses(model, object_body, reference_qpos(reference, model.qpos0)),
   )
 
 

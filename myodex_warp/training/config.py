@@ -19,6 +19,7 @@ import tyro
 from myodex_warp.envs.config import EnvCfg
 from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.sim.physics import PhysicsCfg, check_device
+from myodex_warp.sim.scene import TARGETS
 from myodex_warp.tasks import registry
 
 KINDS = ("prior", "expert", "finetune")
@@ -128,6 +129,8 @@ def check(cfg: TrainCfg) -> None:
   # The environment checks these too, but only after the run directory exists; a bad device or task name
   # would leave a run behind that holds a config and nothing else.
   check_device(cfg.env.device)
+  if cfg.env.targets not in TARGETS:
+    raise unknown_value("targets", cfg.env.targets, TARGETS)
   registry.resolve(cfg.env.tasks)
 
 

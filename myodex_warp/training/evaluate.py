@@ -56,7 +56,7 @@ def run_episodes(env: MyoDexEnv, actor: MLPModel, stochastic: bool = False) -> d
   return vec.last_metrics
 
 
-def eval_document(checkpoint: str, infos: dict, kind: str, label: str, episodes: int, noise_mm: float, metrics: dict) -> dict:
+def eval_document(checkpoint: str, infos: dict, kind: str, label: str, episodes: int, noise_mm: float, targets: str, metrics: dict) -> dict:
   tasks = {
     name: {
       "success": row["success"],
@@ -77,6 +77,7 @@ def eval_document(checkpoint: str, infos: dict, kind: str, label: str, episodes:
     "iterations": int(infos["iteration"]),
     "episodes": episodes,
     "noise_mm": float(noise_mm),
+    "targets": targets,
     "tasks": tasks,
     "mean": {
       "success": mean("success"),
@@ -97,10 +98,12 @@ def evaluate(
   kind: str = "",
   label: str = "",
   out_dir: str | Path | None = None,
+  targets: str = "",
 ) -> dict[float, dict]:
   """Evaluates `checkpoint` on `tasks` (default: the tasks it was trained on) once per noise level.
 
-  `kind` defaults to the run's kind (student checkpoints are `student`), `label` to the run directory's name.
+  `kind` defaults to the run's kind (student checkpoints are `student`), `label` to the run directory's name,
+  `targets` to the checkpoint's (another setting warns).
   Returns {noise_mm: eval document} and writes each document, and `noise.png` for several levels (see the
   module docstring).
   """
@@ -118,7 +121,7 @@ def evaluate(
     raise MyoDexError(f"noise_mm {list(noise_mm)} has a negative level; give standard deviations in mm >= 0")
   label = label or checkpoint.parent.name
   names = tuple(t.name for t in registry.resolve(tuple(tasks) or tuple(infos["tasks"])))
-  env_cfg = env_cfg_from_infos(infos, tasks=names, num_envs=len(names) * episodes, device=device)
+  env_cfg = env_cfg_from_infos(infos, targets, tasks=names, num_envs=len(names) * episodes, device=device)
   env = MyoDexEnv(env_cfg)
   actor = load_policy(data, env, str(checkpoint))
   out_dir = Path(out_dir) if out_dir is not None else checkpoint.parent / "eval"
@@ -127,7 +130,7 @@ def evaluate(
   for level in noise_mm:
     # The environment reads the noise level at every observation, so one environment serves every level.
     env.cfg.observations.noise_mm = float(level)
-    doc = eval_document(str(checkpoint), infos, kind, label, episodes, level, run_episodes(env, actor))
+    doc = eval_document(str(checkpoint), infos, kind, label, episodes, level, env_cfg.targets, run_episodes(env, actor))
     # The backends warn of buffers that overflowed during the level's episodes, whose metrics are then wrong.
     env.physics.overflow()
     atomic_write_text(out_dir / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', label)}_noise{level:g}mm.json", json.dumps(doc, indent=2))
@@ -171,7 +174,9 @@ class EvalArgs:
   label: str = ""
   json: str = "eval"
   """Directory that receives one eval JSON file per noise level."""
+  targets: str = ""
+  """`reachable` or `myosuite` (default: the checkpoint's; another setting warns)."""
 
 
 def main(args: EvalArgs) -> dict[float, dict]:
-  return evaluate(args.checkpoint, args.tasks, args.episodes, args.noise_mm, args.device, args.kind, args.label, args.json)
+  return evaluate(args.checkpoint, args.tasks, args.episodes, args.noise_mm, args.device, args.kind, args.label, args.json, args.targets)

@@ -526,6 +526,19 @@ def _log_tensorboard(writer: SummaryWriter, it: int, record: dict, losses: dict,
     writer.add_scalar(key.lstrip("/"), float(value), it)
 
 
-def env_cfg_from_infos(infos: dict, **overrides) -> EnvCfg:
-  """The environment a checkpoint was trained in, with `overrides` of top-level fields."""
-  return dataclasses.replace(from_dict(EnvCfg, infos["env"]), **overrides)
+def checkpoint_targets(infos: dict) -> str:
+  """The targets a checkpoint was trained on; checkpoints from before `EnvCfg.targets` used MyoSuite's."""
+  return infos["env"].get("targets", "myosuite")
+
+
+def env_cfg_from_infos(infos: dict, targets: str = "", **overrides) -> EnvCfg:
+  """The environment a checkpoint was trained in, with `overrides` of top-level fields.
+
+  `targets` empty keeps the checkpoint's targets; another setting than the checkpoint's warns, since the policy
+  then tracks positions it was not trained to reach.
+  """
+  trained = checkpoint_targets(infos)
+  if targets and targets != trained:
+    warnings.warn(f"the checkpoint was trained with targets={trained!r} and runs here with targets={targets!r}", stacklevel=2)
+  cfg = from_dict(EnvCfg, infos["env"])
+  return dataclasses.replace(cfg, targets=targets or trained, **overrides)
