@@ -37,7 +37,8 @@ import numpy as np
 import torch
 
 from myodex_warp.envs.config import EnvCfg
-from myodex_warp.envs.myodex_env import NU, MyoDexEnv, actions_to_ctrl, muscle_actuators
+from myodex_warp.envs.myodex_env import NU, MyoDexEnv
+from myodex_warp.mdp.actions import actions_to_ctrl, muscle_actuators
 from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp.terminations import TerminationCfg
 from myodex_warp.sim.physics import PhysicsCfg, check_ccd_block_dim, check_device

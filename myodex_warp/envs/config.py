@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from myodex_warp.mdp.actions import ActionCfg
 from myodex_warp.mdp.observations import ObservationCfg
 from myodex_warp.mdp.rewards import RewardCfg
 from myodex_warp.mdp.terminations import TerminationCfg
@@ -32,9 +33,15 @@ class EnvCfg:
   """The object's target pose: `reachable` (its inertial frame's pose with the reference frame in the joints,
   which a perfect tracker meets) or `myosuite` (MyoSuite 2.12.2's literal comparison, which a perfect replay
   misses by 12-55 mm and about 2 rad). Rewards, terminations, metrics and observations all read it."""
+  reference_starts: float = 0.0
+  """Fraction of resets that start at a random frame f of the reference, hand and object posed there at rest,
+  with the reference clock at f (DeepMimic's reference-state initialisation); the others start at the
+  pre-grasp. A training option: evaluation always starts at the pre-grasp, and only episodes that started there
+  count in training's metrics."""
   cache_dir: str | None = None
   """Asset cache directory (default: $MYODEX_WARP_CACHE or ~/.cache/myodex-warp)."""
   physics: PhysicsCfg = field(default_factory=PhysicsCfg)
+  actions: ActionCfg = field(default_factory=ActionCfg)
   observations: ObservationCfg = field(default_factory=ObservationCfg)
   rewards: RewardCfg = field(default_factory=RewardCfg)
   terminations: TerminationCfg = field(default_factory=TerminationCfg)

@@ -21,12 +21,12 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 import torch
 
 from myodex_warp.envs.config import EnvCfg
 from myodex_warp.errors import MyoDexError, unknown_value
+from myodex_warp.mdp import actions as action_lib
 from myodex_warp.mdp import observations as obs_lib
 from myodex_warp.mdp.context import StepContext, TaskTable, step_context, where_context
 from myodex_warp.mdp.metrics import EpisodeMetrics
@@ -34,7 +34,7 @@ from myodex_warp.mdp.rewards import compute_rewards
 from myodex_warp.mdp.terminations import object_lost
 from myodex_warp.sim import mixed as mixed_lib
 from myodex_warp.sim.physics import check_device, make_physics, resolve_backend
-from myodex_warp.sim.scene import TARGETS, TaskScene, load_task
+from myodex_warp.sim.scene import NARM, TARGETS, TaskScene, load_task
 from myodex_warp.tasks import registry
 
 NU = 45
@@ -68,18 +68,6 @@ def assign_worlds(ntask: int, num_envs: int, weights: tuple[float, ...] = (), or
   return grouped[np.argsort(position, kind="stable")]
 
 
-def muscle_actuators(model: mujoco.MjModel) -> np.ndarray:
-  """(nu,) bool: the actuators with muscle activation dynamics, which get MyoSuite's sigmoid of the action."""
-  return model.actuator_dyntype == mujoco.mjtDyn.mjDYN_MUSCLE
-
-
-def actions_to_ctrl(actions: torch.Tensor, muscle: torch.Tensor) -> torch.Tensor:
-  """(..., 45) actions in [-1, 1] to controls: a sigmoid for the muscles (`muscle` (45,) bool), the raw value
-  for the arm actuators, which MuJoCo clamps to their ctrlrange."""
-  a = actions.clamp(-1.0, 1.0)
-  return torch.where(muscle, torch.sigmoid(5.0 * (a - 0.5)), a)
-
-
 @dataclass
 class StepResult:
   """What `MyoDexEnv.step` returns; every tensor has nworld rows."""
@@ -102,6 +90,9 @@ class MyoDexEnv:
     self.cfg = cfg
     if cfg.targets not in TARGETS:
       raise unknown_value("targets", cfg.targets, TARGETS)
+    action_lib.check(cfg.actions)
+    if not 0.0 <= cfg.reference_starts <= 1.0:
+      raise MyoDexError(f"reference_starts is {cfg.reference_starts}; give the fraction of resets in [0, 1]")
     self.device = check_device(cfg.device)
     self.backend = resolve_backend(cfg.physics.backend, self.device)
     self.scenes: list[TaskScene] = [load_task(t, cfg.cache_dir) for t in registry.resolve(cfg.tasks)]
@@ -114,7 +105,7 @@ class MyoDexEnv:
     self.model = self.mixed.model
     self.object_body = self.mixed.object_body
     self.wrist_body = self.model.body("lunate").id
-    self._muscle = torch.tensor(muscle_actuators(self.model), device=self.device)
+    self._muscle = torch.tensor(action_lib.muscle_actuators(self.model), device=self.device)
     vocabulary = tuple(t.name for t in registry.split(cfg.observations.vocabulary))
     missing = [n for n in self.task_names if n not in vocabulary]
     if missing:
@@ -130,6 +121,9 @@ class MyoDexEnv:
     # Each world's pre-grasp, on the physics backend's device, gathered once rather than at every reset.
     self._qpos_init = self.table.qpos_init[self.world_task].to(physics_device)
     self._qvel_init = torch.zeros(self.num_envs, self.model.nv, device=physics_device)
+    # Whether each world's episode in progress started at the pre-grasp, as evaluation's do: only those count
+    # in the episode metrics, so that training's success stays comparable with `myodex eval`'s.
+    self._from_pregrasp = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
     self.reset()
 
   # Observations ---------------------------------------------------------------------------------------------
@@ -167,7 +161,13 @@ class MyoDexEnv:
   # Stepping -------------------------------------------------------------------------------------------------
 
   def actions_to_ctrl(self, actions: torch.Tensor) -> torch.Tensor:
-    return actions_to_ctrl(actions, self._muscle)
+    """The controls (nworld, nu) of actions (nworld, 45) for this control step, as `cfg.actions` maps them."""
+    ctrl = action_lib.actions_to_ctrl(actions, self._muscle)
+    if self.cfg.actions.arm == "residual":
+      # The arm's target is the reference's pose at the end of this control step.
+      frame = self.table.frame(self.world_task, self.step_count + 1)
+      ctrl = action_lib.residual_arm(ctrl, actions, self.table.robot[self.world_task, frame, :NARM], self.cfg.actions.arm_scale)
+    return ctrl
 
   def reset(self) -> dict[str, torch.Tensor]:
     """Resets every world to its task's pre-grasp and returns the observations."""
@@ -176,13 +176,26 @@ class MyoDexEnv:
     # (an evaluation at a second noise level would differ from the same evaluation run alone).
     self.metrics.discard()
     # The reset context keeps a clock of its own: `step_count` is incremented in place.
-    self._reset_ctx = dataclasses.replace(self._context(), step=torch.zeros_like(self.step_count))
+    self._reset_ctx = dataclasses.replace(self._context(), step=self.step_count.clone())
     self.obs = self._observe(self._reset_ctx)
     return self.obs
 
   def _reset_worlds(self, mask: torch.Tensor) -> None:
-    self.physics.set_state(mask.to(self._qpos_init.device), self._qpos_init, self._qvel_init)
-    self.step_count = torch.where(mask, 0, self.step_count)
+    """Resets the worlds of `mask` (nworld,) to their task's pre-grasp or, a `cfg.reference_starts` share of
+    them, to a random frame f of the reference (hand and object posed there, at rest) with the clock at f."""
+    qpos, start = self._qpos_init, torch.zeros_like(self.step_count)
+    if self.cfg.reference_starts > 0.0:
+      uniform = torch.rand(2, self.num_envs, generator=self._generator, device=self.device)
+      from_reference = uniform[0] < self.cfg.reference_starts
+      # A frame with at least one step of the episode after it.
+      frames = torch.minimum(self.table.nframe[self.world_task], torch.tensor(self.cfg.episode_length, device=self.device)) - 1
+      frame = (uniform[1] * frames).long()
+      posed = self.table.qpos_ref[self.world_task, frame].to(qpos.device)
+      qpos = torch.where(from_reference.to(qpos.device)[:, None], posed, qpos)
+      start = torch.where(from_reference, frame, 0)
+      self._from_pregrasp = torch.where(mask, ~from_reference, self._from_pregrasp)
+    self.physics.set_state(mask.to(qpos.device), qpos, self._qvel_init)
+    self.step_count = torch.where(mask, start, self.step_count)
 
   def step(self, actions: torch.Tensor) -> StepResult:
     if actions.shape != (self.num_envs, NU):
@@ -201,10 +214,13 @@ class MyoDexEnv:
     reward = torch.where(finite, reward, terms["termination"] if "termination" in terms else 0.0)
     self.metrics.accumulate(ctx, finite)
     done = terminated | time_out
-    self.metrics.finish(done, self.world_task, nonfinite)
+    self.metrics.finish(done, self.world_task, nonfinite, self._from_pregrasp)
     self.nonfinite_total += nonfinite.sum()
     self._reset_worlds(done)
-    self.obs = self._observe(where_context(done, self._reset_ctx, ctx))
+    # A world reset to the pre-grasp is in the state of the last `reset()`; one reset to a reference frame is
+    # not, so with reference starts the new states' context is computed.
+    reset_ctx = self._context() if self.cfg.reference_starts > 0.0 else self._reset_ctx
+    self.obs = self._observe(where_context(done, reset_ctx, ctx))
     return StepResult(obs=self.obs, reward=reward, terms=terms, terminated=terminated, time_out=time_out, ctx=ctx)
 
   def pop_metrics(self) -> dict[str, dict[str, float]]:

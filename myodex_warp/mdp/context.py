@@ -16,7 +16,7 @@ import torch
 
 from myodex_warp.mdp import math as mdp_math
 from myodex_warp.sim.scene import NARM, TaskScene
-from myodex_warp.tasks.reference import NROBOT
+from myodex_warp.tasks.reference import NROBOT, reference_qpos
 
 CONTROL_DT = 0.02
 """Seconds per control step (10 physics steps of 2 ms), the spacing of the reference frames."""
@@ -32,6 +32,7 @@ class TaskTable:
     object: (T, F, 7) target object position and quaternion (the position as `targets` defines it, TARGETS).
     nframe: (T,) frames of each reference.
     qpos_init: (T, nq) pre-grasp qpos, float64 so that MuJoCo C resets to it exactly.
+    qpos_ref: (T, F, nq) qpos of each reference frame (hand and object posed there), float64.
     lift_z: (T,) lift-bonus height.
     vocab_index: (T,) each task's index in the one-hot vocabulary.
   """
@@ -41,6 +42,7 @@ class TaskTable:
   object: torch.Tensor
   nframe: torch.Tensor
   qpos_init: torch.Tensor
+  qpos_ref: torch.Tensor
   lift_z: torch.Tensor
   vocab_index: torch.Tensor
 
@@ -48,9 +50,9 @@ class TaskTable:
   def build(scenes: list[TaskScene], vocabulary: tuple[str, ...], device: str, targets: str = "reachable") -> TaskTable:
     nframe_max = max(s.reference.nframe for s in scenes)
 
-    def padded(arrays: list[np.ndarray]) -> torch.Tensor:
+    def padded(arrays: list[np.ndarray], dtype: torch.dtype = torch.float32) -> torch.Tensor:
       out = np.stack([np.concatenate([a, np.repeat(a[-1:], nframe_max - len(a), axis=0)]) for a in arrays])
-      return torch.tensor(out, dtype=torch.float32, device=device)
+      return torch.tensor(out, dtype=dtype, device=device)
 
     return TaskTable(
       names=tuple(s.name for s in scenes),
@@ -58,6 +60,7 @@ class TaskTable:
       object=padded([s.object_targets(targets) for s in scenes]),
       nframe=torch.tensor([s.reference.nframe for s in scenes], device=device),
       qpos_init=torch.tensor(np.stack([s.qpos_init for s in scenes]), dtype=torch.float64, device=device),
+      qpos_ref=padded([reference_qpos(s.reference, s.model.qpos0) for s in scenes], torch.float64),
       lift_z=torch.tensor([s.lift_z for s in scenes], dtype=torch.float32, device=device),
       vocab_index=torch.tensor([vocabulary.index(s.name) for s in scenes], device=device),
     )

@@ -43,9 +43,11 @@ class EpisodeMetrics:
     self._rot += w * torch.nan_to_num(mdp_math.geodesic_angle(ctx.obj_quat, ctx.target_quat))
     self._len += 1.0
 
-  def finish(self, done: torch.Tensor, task: torch.Tensor, nonfinite: torch.Tensor) -> None:
-    """Closes the episodes of `done` worlds into their task's totals and clears their sums."""
-    d = done.float()
+  def finish(self, done: torch.Tensor, task: torch.Tensor, nonfinite: torch.Tensor, counted: torch.Tensor | None = None) -> None:
+    """Closes the episodes of `done` worlds into their task's totals and clears their sums; with `counted`
+    (nworld,) bool, only those episodes enter the totals."""
+    cleared = done.float()
+    d = cleared if counted is None else (done & counted).float()
     length = self._len.clamp(min=1.0)
     success = self._hits / self.episode_length
     per_world = torch.stack(
@@ -60,7 +62,7 @@ class EpisodeMetrics:
       )
     )
     self._totals.index_add_(1, task, per_world)
-    self._sums.mul_(1.0 - d)
+    self._sums.mul_(1.0 - cleared)
 
   def discard(self) -> None:
     """Drops the sums of the episodes in progress, which a reset of every world cuts short."""

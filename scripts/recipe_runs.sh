@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# Trains several recipes side by side on one CUDA machine, then scores each checkpoint with `myodex eval`
+# (deterministic actions from the pre-grasp, EVAL_EPISODES episodes a task). The asset cache is in .device-cache.
+#
+#   RUNS="NAME:FLAGS;NAME:FLAGS" STOP_AT=SECONDS bash scripts/recipe_runs.sh OUT
+#
+# RUNS   ';'-separated runs, each a name and the flags it adds to the gpu preset of train/multitask.py, e.g.
+#        "base:;rsi:--env.reference-starts 0.5". A run whose directory already holds latest.pt resumes from it.
+# STOP_AT  training stops this many seconds after the script started (default 420), leaving time to evaluate;
+#        a checkpoint is written every SAVE_INTERVAL iterations (default 5), so a stop loses at most that much.
+# RUN_ROOT keeps the run directories on the machine for a later call to resume (default runs/recipes).
+# Every run's metrics.jsonl, config.json, versions.json, eval JSON and latest.pt land in OUT/results.tgz.
+set -uo pipefail
+out=${1:?usage: recipe_runs.sh OUT}
+res=$out/results
+root=${RUN_ROOT:-runs/recipes}
+mkdir -p "$res" "$root"
+export MYODEX_WARP_CACHE=$PWD/.device-cache PYTHONUNBUFFERED=1 WARP_CACHE_PATH=$PWD/.warp-cache
+IFS=';' read -ra runs <<< "${RUNS:?set RUNS}"
+log() { echo "== $(date -u +%H:%M:%S) $*" | tee -a "$res/log.txt"; }
+nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$res/gpu.txt"
+budget=$(( ${STOP_AT:-420} - SECONDS ))
+log "training ${#runs[@]} runs side by side for $budget s"
+for r in "${runs[@]}"; do
+  name=${r%%:*}
+  resume=()
+  [ -f "$root/$name/latest.pt" ] && resume=(--resume "$root/$name")
+  timeout "$budget" python train/multitask.py --device cuda --preset gpu --runner.max-samples 1000000000 \
+    --runner.save-interval "${SAVE_INTERVAL:-5}" --runner.log-root "$root" --runner.run-name "$name" ${r#*:} "${resume[@]}" \
+    > "$res/train_$name.log" 2>&1 &
+done
+wait
+for r in "${runs[@]}"; do
+  name=${r%%:*}
+  tail -n 3 "$res/train_$name.log" | tee -a "$res/log.txt"
+  ckpt=$root/$name/latest.pt
+  [ -f "$ckpt" ] || { log "$name: no checkpoint"; continue; }
+  python -m myodex_warp eval --checkpoint "$ckpt" --device cuda --episodes "${EVAL_EPISODES:-64}" --json "$res/eval_$name" \
+    > "$res/eval_$name.log" 2>&1 &
+done
+wait
+for r in "${runs[@]}"; do
+  name=${r%%:*}
+  tail -n 20 "$res/eval_$name.log" | grep -v "^Module" | tee -a "$res/log.txt"
+  mkdir -p "$res/runs/$name"
+  cp "$root/$name"/{metrics.jsonl,config.json,versions.json,latest.pt} "$res/runs/$name/" 2>/dev/null
+done
+log "done"
+tar czf "$out/results.tgz" -C "$res" .
