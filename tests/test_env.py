@@ -310,7 +310,8 @@ def test_observation_dims():
 def test_observation_noise_touches_only_the_object_position():
   """Same actions, noise 0 and 5 mm: the physics is equal; the observations differ by one noise vector n per
   world and step, +n in the object slides and obj_com_err, -n in every lookahead position, nowhere else."""
-  clean, noisy = make_env(num_envs=3), make_env(num_envs=3, observations=obs_lib.ObservationCfg(noise_mm=5.0))
+  clean = make_env(num_envs=3, targets="myosuite")
+  noisy = make_env(num_envs=3, targets="myosuite", observations=obs_lib.ObservationCfg(noise_mm=5.0))
   cols = offsets(tuple(DIMS))
   lookahead = cols["target_lookahead"].start
   plus = [cols["qpos"].start + 29 + i for i in range(3)] + [cols["obj_com_err"].start + i for i in range(3)]
@@ -328,7 +329,8 @@ def test_observation_noise_touches_only_the_object_position():
     np.testing.assert_allclose(diff[:, plus], np.tile(n, 2), atol=1e-6)
     np.testing.assert_allclose(diff[:, minus], -np.tile(n, 3), atol=1e-6)
     noises.append(n)
-    # Zero noise is the noise-free observation: the object COM from the physics minus the target.
+    # Zero noise is the noise-free observation: the object COM from the physics minus the target, under
+    # MyoSuite's targets the reference file's position.
     ref = [clean.scenes[t].reference for t in clean.world_task_np]
     target = np.stack([r.object[min(int(k), r.nframe - 1), :3] for r, k in zip(ref, clean.step_count)])
     np.testing.assert_allclose(a.obs["policy"][:, cols["obj_com_err"]].numpy(), clean.physics.xipos[:, clean.object_body].numpy() - target, atol=1e-6)

@@ -204,7 +204,8 @@ def batch(scenes):
   stacked = {k: torch.tensor(np.stack([r[k] for r in rows])) for k in rows[0]}
   stacked["ximat"] = stacked["ximat"].reshape(len(rows), -1, 3, 3)
   vocabulary = tuple(t.name for t in registry.split("all90"))
-  table = TaskTable.build(scenes, vocabulary, "cpu")
+  # MyoSuite's own comparison: the reference's joint-space pose is the target.
+  table = TaskTable.build(scenes, vocabulary, "cpu", "myosuite")
   ctx = step_context(
     table,
     torch.tensor(task),
