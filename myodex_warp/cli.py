@@ -26,11 +26,14 @@ import json
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import tyro
 
 from myodex_warp.errors import MyoDexError
+
+if TYPE_CHECKING:
+  from myodex_warp.training.evaluate import EvalArgs
 
 
 @dataclass
@@ -106,14 +109,32 @@ def info_main(args: InfoArgs) -> None:
       print(f"{key:<18} {value}")
 
 
-# Each command's module is imported only when it runs, so `myodex tasks` starts without torch or warp.
+def eval_main(args: EvalArgs) -> dict[float, dict]:
+  """`myodex eval`: evaluates a checkpoint per noise level and, for several levels, plots success against noise.
+
+  The command joins the two because evaluation (training layer) writes the documents that the noise plot
+  (analysis layer, above it) reads.
+  """
+  from pathlib import Path
+
+  from myodex_warp.analysis.noise import plot_noise_sweep
+  from myodex_warp.training.evaluate import evaluate
+
+  docs = evaluate(args.checkpoint, args.tasks, args.episodes, args.noise_mm, args.device, args.kind, args.label, args.json, args.targets)
+  if len(docs) > 1:
+    plot_noise_sweep({next(iter(docs.values()))["label"]: list(docs.values())}, Path(args.json) / "noise.png")
+  return docs
+
+
+# Each command's module is imported only when it runs, so `myodex tasks` starts without torch or warp. An entry
+# is (module, its arguments' dataclass, the function run on them); a function of another module is `module:name`.
 COMMANDS: dict[str, tuple[str, str, str]] = {
   "assets": (__name__, "AssetsArgs", "assets_main"),
   "tasks": (__name__, "TasksArgs", "tasks_main"),
   "info": (__name__, "InfoArgs", "info_main"),
-  "rollout": ("myodex_warp.envs.rollout", "RolloutArgs", "main"),
+  "rollout": ("myodex_warp.training.rollout", "RolloutArgs", "main"),
   "export-usd": ("myodex_warp.export.usd_cli", "ExportUsdArgs", "main"),
-  "eval": ("myodex_warp.training.evaluate", "EvalArgs", "main"),
+  "eval": ("myodex_warp.training.evaluate", "EvalArgs", f"{__name__}:eval_main"),
   "synergy": ("myodex_warp.analysis.synergy", "SynergyArgs", "main"),
   "noise": ("myodex_warp.analysis.noise", "NoiseArgs", "main"),
   "report": ("myodex_warp.analysis.report", "ReportArgs", "main"),
@@ -130,7 +151,8 @@ def _command(name: str) -> tuple[type, Callable]:
     raise MyoDexError(f"unknown command {name!r}; accepted: {', '.join(COMMANDS)}")
   module, args_type, run = COMMANDS[name]
   loaded = importlib.import_module(module)
-  return getattr(loaded, args_type), getattr(loaded, run)
+  run_module, _, run = run.rpartition(":")
+  return getattr(loaded, args_type), getattr(importlib.import_module(run_module) if run_module else loaded, run)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,8 +15,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from myodex_warp.analysis.report import Evaluation, load_eval, merge_tasks
-from myodex_warp.analysis.synergy import save_figure
 from myodex_warp.errors import MyoDexError
+from myodex_warp.figures import save_figure
 
 
 def noise_curve(label: str, docs: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

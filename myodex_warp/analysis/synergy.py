@@ -30,6 +30,7 @@ from sklearn.decomposition import NMF
 from sklearn.exceptions import ConvergenceWarning
 
 from myodex_warp.errors import MyoDexError
+from myodex_warp.figures import save_figure
 
 MAX_ITER = 1000
 SYNERGY_FORMAT = "myodex-synergy/1"
@@ -287,14 +288,6 @@ def plot_similarity(result: dict, path: str | Path, title: str = "") -> Path:
   return save_figure(fig, path)
 
 
-def save_figure(fig: Figure, path: str | Path) -> Path:
-  """Saves `fig` as a PNG at `path`, creating its folder."""
-  path = Path(path)
-  path.parent.mkdir(parents=True, exist_ok=True)
-  fig.savefig(path, dpi=120)
-  return path
-
-
 def _file_label(label: str) -> str:
   return re.sub(r"[^A-Za-z0-9._-]+", "_", label)
 
@@ -345,8 +338,8 @@ def record_activations(
   # Imported here so that analysing activation files needs neither torch nor the simulator.
   from myodex_warp.envs.config import EnvCfg
   from myodex_warp.envs.myodex_env import MyoDexEnv
-  from myodex_warp.envs.rollout import first_episodes, make_policy
   from myodex_warp.tasks import registry
+  from myodex_warp.training.rollout import first_episodes, make_policy
   from myodex_warp.training.runner import env_cfg_from_infos, load_checkpoint
 
   if rollouts < 1:

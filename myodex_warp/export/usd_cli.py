@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from myodex_warp.envs.rollout import RolloutArgs, make_policy, rollout_env, run_rollout
 from myodex_warp.errors import MyoDexError
 from myodex_warp.export.usd import EXTENSIONS, UsdRollout, export_usd
+from myodex_warp.training.rollout import RolloutArgs, make_policy, rollout_env, run_rollout
 
 
 @dataclass

@@ -3,9 +3,9 @@
 Each task gets `episodes` worlds that run one full episode from the task's pre-grasp; a world whose episode
 ends early starts another, which counts when it finishes within the same `episode_length` steps. One
 evaluation is made per noise level on the observed object position. The result is the eval document of
-`myodex_warp.analysis.report` (`"format": "myodex-eval/1"`), written to
-`<out_dir>/<label>_noise<mm>mm.json` (default out_dir: `eval/` beside the checkpoint). A sweep of several
-levels also writes `<out_dir>/noise.png`, success against noise (the paper's Fig. A.6).
+`myodex_warp.training.eval_format` (`"format": "myodex-eval/1"`), written to
+`<out_dir>/<label>_noise<mm>mm.json` (default out_dir: `eval/` beside the checkpoint). `myodex eval` also
+plots a sweep of several levels (`myodex_warp.cli.eval_main`).
 """
 
 from __future__ import annotations
@@ -21,13 +21,12 @@ import torch
 import tyro
 from rsl_rl.models import MLPModel
 
-from myodex_warp.analysis.noise import plot_noise_sweep
-from myodex_warp.analysis.report import EVAL_FORMAT, KINDS, SOLVED_SUCCESS
 from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.envs.rsl_rl import RslRlVecEnv
 from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.files import atomic_write_text
 from myodex_warp.tasks import registry
+from myodex_warp.training.eval_format import EVAL_FORMAT, KINDS, SOLVED_SUCCESS
 from myodex_warp.training.runner import build_actor, check_sizes, env_cfg_from_infos, load_checkpoint
 
 
@@ -104,8 +103,7 @@ def evaluate(
 
   `kind` defaults to the run's kind (student checkpoints are `student`), `label` to the run directory's name,
   `targets` to the checkpoint's (another setting warns).
-  Returns {noise_mm: eval document} and writes each document, and `noise.png` for several levels (see the
-  module docstring).
+  Returns {noise_mm: eval document} and writes each document (see the module docstring).
   """
   checkpoint = Path(checkpoint)
   data = load_checkpoint(checkpoint)
@@ -135,8 +133,6 @@ def evaluate(
     env.physics.overflow()
     atomic_write_text(out_dir / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', label)}_noise{level:g}mm.json", json.dumps(doc, indent=2))
     docs[float(level)] = doc
-  if len(docs) > 1:
-    plot_noise_sweep({label: list(docs.values())}, out_dir / "noise.png")
   return docs
 
 
@@ -173,10 +169,6 @@ class EvalArgs:
   kind: str = ""
   label: str = ""
   json: str = "eval"
-  """Directory that receives one eval JSON file per noise level."""
+  """Directory that receives one eval JSON file per noise level, and `noise.png` for several levels."""
   targets: str = ""
   """`reachable` or `myosuite` (default: the checkpoint's; another setting warns)."""
-
-
-def main(args: EvalArgs) -> dict[float, dict]:
-  return evaluate(args.checkpoint, args.tasks, args.episodes, args.noise_mm, args.device, args.kind, args.label, args.json, args.targets)

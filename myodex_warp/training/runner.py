@@ -56,11 +56,11 @@ from rsl_rl.utils import resolve_class
 from tensordict import TensorDict
 from torch.utils.tensorboard import SummaryWriter
 
-from myodex_warp.analysis.synergy import save_figure
 from myodex_warp.envs.config import EnvCfg
 from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 from myodex_warp.envs.rsl_rl import RslRlVecEnv
 from myodex_warp.errors import MyoDexError
+from myodex_warp.figures import save_figure
 from myodex_warp.files import atomic_write, atomic_write_text
 from myodex_warp.sim.grasp_buffers import short_buffers
 from myodex_warp.training import config as cfg_lib

@@ -1,0 +1,38 @@
+"""The eval document that `myodex eval` writes, one per evaluated policy and noise level.
+
+The writer defines the format and every analysis reads it (`myodex_warp.analysis.report.load_eval` checks it):
+
+  {"format": "myodex-eval/1",
+   "checkpoint": "runs/x/model_100.pt",   the evaluated checkpoint
+   "kind": "finetune",                    expert | scratch | student | prior | finetune (see below)
+   "label": "MyoDex-14",                  names the policy in reports and plots (non-empty)
+   "samples": 51200000,                   environment samples the checkpoint was trained on
+   "iterations": 12500,                   training iterations of the checkpoint
+   "episodes": 10,                        evaluation episodes per task
+   "noise_mm": 0.0,                       noise added to the observed object position at evaluation (Fig. A.6)
+   "targets": "reachable",                the environment's EnvCfg.targets: reachable | myosuite
+   "tasks": {"cup-drink1": {
+       "success": 0.83,                   S: fraction of steps with position error below 1 cm, in [0, 1]
+       "error": 0.012,                    E: mean object position error, metres
+       "orientation": 0.31,               O: mean object orientation error, radians
+       "solved": true,                    S >= 0.8
+       "episodes": 10,
+       "samples_to_solve": 7700000,       optional: samples until training first reached S >= 0.8; null if never
+       "iterations_to_solve": 1880}},     optional: the same in training iterations; null if never
+   "mean": {"success": 0.8, "error": 0.01, "orientation": 0.3,   means over the tasks
+            "solved": 1,                  the number of solved tasks
+            "num_tasks": 1}}
+
+Kinds: `expert` and `scratch` are single-task PPO from scratch; `student` is the behaviour-cloned student (or a
+policy fine-tuned from it); `prior` is the multi-task policy itself; `finetune` is single-task PPO started from
+a prior, whose `label` names the prior.
+"""
+
+from __future__ import annotations
+
+from myodex_warp.mdp.metrics import SOLVED_SUCCESS
+
+EVAL_FORMAT = "myodex-eval/1"
+KINDS = ("expert", "scratch", "student", "prior", "finetune")
+
+__all__ = ["EVAL_FORMAT", "KINDS", "SOLVED_SUCCESS"]
