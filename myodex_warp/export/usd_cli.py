@@ -13,14 +13,14 @@ import numpy as np
 
 from myodex_warp.errors import MyoDexError
 from myodex_warp.export.usd import EXTENSIONS, UsdRollout, export_usd
-from myodex_warp.training.rollout import RolloutArgs, make_policy, rollout_env, run_rollout
+from myodex_warp.training.rollout import RolloutEnvArgs, make_policy, rollout_env, run_rollout
 
 
 @dataclass
-class ExportUsdArgs:
-  """Export a rollout of a task as USD: hand, object, muscles coloured by activation, target ghost."""
+class ExportUsdArgs(RolloutEnvArgs):
+  """Export a rollout of a task as USD: hand, object, muscles coloured by activation, target ghost (at the target
+  that `--targets` defines)."""
 
-  task: str = "cup-drink1"
   out: str = "rollout.usdc"
   """Output file: .usd, .usda or .usdc."""
   checkpoint: str | None = None
@@ -29,13 +29,6 @@ class ExportUsdArgs:
   """zero or random, when no checkpoint is given."""
   worlds: int = 1
   """Worlds laid out side by side."""
-  steps: int = 75
-  device: str = "cpu"
-  physics: str = "auto"
-  seed: int = 0
-  targets: str = "reachable"
-  """`reachable` or `myosuite` (EnvCfg.targets); the target ghost shows the target it defines."""
-  cache_dir: str | None = None
 
 
 def main(args: ExportUsdArgs) -> dict:
@@ -43,7 +36,7 @@ def main(args: ExportUsdArgs) -> dict:
     raise MyoDexError(f"--out {args.out!r} must end in one of {', '.join(EXTENSIONS)}")
   if args.worlds < 1:
     raise MyoDexError(f"--worlds must be at least 1, got {args.worlds}")
-  env = rollout_env(RolloutArgs(task=args.task, num_envs=args.worlds, steps=args.steps, device=args.device, physics=args.physics, seed=args.seed, targets=args.targets, cache_dir=args.cache_dir))
+  env = rollout_env(args, args.worlds)
   policy_name = args.checkpoint or args.policy
   rec = run_rollout(env, make_policy(env, policy_name, seed=args.seed), args.steps)
   arrays = rec.arrays()

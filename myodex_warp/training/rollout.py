@@ -18,6 +18,7 @@ import torch
 from myodex_warp.envs.config import EnvCfg
 from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 from myodex_warp.errors import MyoDexError
+from myodex_warp.sim.physics import PhysicsCfg
 
 Policy = Callable[[dict[str, torch.Tensor]], torch.Tensor]
 
@@ -118,18 +119,12 @@ def first_episodes(env: MyoDexEnv, policy: Policy) -> list[np.ndarray]:
 
 
 @dataclass
-class RolloutArgs:
-  """Run a policy in the batched environment and write what happened per step and world to an .npz."""
+class RolloutEnvArgs:
+  """The environment a policy runs in, for the commands that record its rollouts (`myodex rollout`, `export-usd`)."""
 
   task: str = "cup-drink1"
   """Task name, MyoSuite id or split (comma-separated for a mix)."""
-  out: str = "rollout.npz"
-  num_envs: int = 4
   steps: int = 75
-  policy: str = "zero"
-  """zero, random, or a checkpoint (.pt)."""
-  actions: str | None = None
-  """A .npy file of actions (nstep, num_envs, 45) or (nstep, 45), replayed instead of a policy."""
   device: str = "cpu"
   physics: str = "auto"
   """auto, warp or mujoco."""
@@ -139,17 +134,28 @@ class RolloutArgs:
   cache_dir: str | None = None
 
 
-def rollout_env(args: RolloutArgs) -> MyoDexEnv:
-  from myodex_warp.sim.physics import PhysicsCfg
+@dataclass
+class RolloutArgs(RolloutEnvArgs):
+  """Run a policy in the batched environment and write what happened per step and world to an .npz."""
 
-  cfg = EnvCfg(tasks=(args.task,), num_envs=args.num_envs, device=args.device, seed=args.seed, targets=args.targets, cache_dir=args.cache_dir, physics=PhysicsCfg(backend=args.physics))
+  out: str = "rollout.npz"
+  num_envs: int = 4
+  policy: str = "zero"
+  """zero, random, or a checkpoint (.pt)."""
+  actions: str | None = None
+  """A .npy file of actions (nstep, num_envs, 45) or (nstep, 45), replayed instead of a policy."""
+
+
+def rollout_env(args: RolloutEnvArgs, num_envs: int) -> MyoDexEnv:
+  """The environment of `args` with `num_envs` worlds."""
+  cfg = EnvCfg(tasks=(args.task,), num_envs=num_envs, device=args.device, seed=args.seed, targets=args.targets, cache_dir=args.cache_dir, physics=PhysicsCfg(backend=args.physics))
   return MyoDexEnv(cfg)
 
 
 def main(args: RolloutArgs) -> Path:
   if args.steps < 1:
     raise MyoDexError(f"--steps must be at least 1, got {args.steps}")
-  env = rollout_env(args)
+  env = rollout_env(args, args.num_envs)
   rec = run_rollout(env, make_policy(env, args.policy, args.actions, args.seed), args.steps)
   out = Path(args.out)
   out.parent.mkdir(parents=True, exist_ok=True)
