@@ -23,7 +23,7 @@ from myodex_warp.training.distill import DistillCfg, distill
 from myodex_warp.training.evaluate import evaluate
 from tiny_runs import ROOT, SAMPLES, TASKS, script, tiny_args
 
-METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "collect_s", "update_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "overflowed", "buffers", "tasks"}
+METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "processes", "collect_s", "update_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "overflowed", "buffers", "tasks"}
 
 
 @pytest.fixture(scope="module")

@@ -90,8 +90,10 @@ def run_stats(run_dir: str | Path) -> dict:
     raise MyoDexError(f"{str(run_dir / 'metrics.jsonl')!r} holds no iteration yet; run the training longer")
   versions_path = run_dir / "versions.json"
   versions = json.loads(versions_path.read_text()) if versions_path.is_file() else {}
-  total = cfg_lib.total_iterations(cfg)
   last = records[-1]
+  # Runs from before several processes could train record no count; they had one.
+  processes = last.get("processes", 1)
+  total = cfg_lib.total_iterations(cfg, processes)
   remaining = max(total - last["iteration"], 0)
   stats = {
     "run": str(run_dir),
@@ -103,7 +105,7 @@ def run_stats(run_dir: str | Path) -> dict:
     "iterations": last["iteration"],
     "total_iterations": total,
     "samples": last["samples"],
-    "total_samples": total * cfg_lib.samples_per_iteration(cfg),
+    "total_samples": total * cfg_lib.samples_per_iteration(cfg, processes),
     "training_s": last["wall_time"],
     "samples_per_s": last["samples"] / last["wall_time"],
     "first_samples_per_s": records[0]["samples_per_s"],

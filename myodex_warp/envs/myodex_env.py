@@ -19,6 +19,7 @@ synchronisation inside a step.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -207,9 +208,10 @@ class MyoDexEnv:
     self.obs = self._observe(where_context(done, self._reset_ctx, ctx))
     return StepResult(obs=self.obs, reward=reward, terms=terms, terminated=terminated, time_out=time_out, ctx=ctx)
 
-  def pop_metrics(self) -> dict[str, dict[str, float]]:
-    """Per-task means of the episodes finished since the last call (synchronises with the device)."""
-    return self.metrics.pop(self.task_names)
+  def pop_metrics(self, reduce: Callable[[torch.Tensor], torch.Tensor] | None = None) -> dict[str, dict[str, float]]:
+    """Per-task means of the episodes finished since the last call (synchronises with the device); `reduce`
+    sums the totals over processes (`EpisodeMetrics.pop`)."""
+    return self.metrics.pop(self.task_names, reduce)
 
   @property
   def obs_dims(self) -> dict[str, int]:

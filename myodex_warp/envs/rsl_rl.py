@@ -5,7 +5,9 @@ Observations are a TensorDict with batch size [num_envs] and the groups `policy`
 bootstrapping. Once every `log_interval` steps (set it to the runner's steps per environment, so once per
 iteration) `extras["log"]` carries the per-task means of the episodes finished since the last report, under
 `/task/<name>/success`, `/error`, `/orientation`, `/solved`, `/episode_length`, and their means over tasks under
-`/metrics/...`; the report is also kept in `last_metrics` for the training loop.
+`/metrics/...`; the report is also kept in `last_metrics` for the training loop. Given the `processes` that
+train one policy together (torchrun), the report covers the worlds of all of them: every process must step
+the same number of times, since the report's sums are collectives.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from myodex_warp.distributed import Processes
 from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 
 _LOGGED = {"success": "success", "error": "error", "orientation": "orientation", "solved": "solved", "length": "episode_length"}
@@ -22,8 +25,9 @@ _LOGGED = {"success": "success", "error": "error", "orientation": "orientation",
 class RslRlVecEnv(VecEnv):
   """Wraps a MyoDexEnv for rsl-rl's runners."""
 
-  def __init__(self, env: MyoDexEnv, log_interval: int = 1):
+  def __init__(self, env: MyoDexEnv, log_interval: int = 1, processes: Processes = Processes()):
     self.env = env
+    self.processes = processes
     self.cfg = env.cfg
     self.num_envs = env.num_envs
     self.num_actions = NU
@@ -63,7 +67,7 @@ class RslRlVecEnv(VecEnv):
     return self._obs(result.obs), result.reward, dones, extras
 
   def _report(self) -> dict[str, float]:
-    self.last_metrics = self.env.pop_metrics()
+    self.last_metrics = self.env.pop_metrics(self.processes.sum)
     log: dict[str, float] = {}
     for task, row in self.last_metrics.items():
       for key, name in _LOGGED.items():
@@ -72,7 +76,10 @@ class RslRlVecEnv(VecEnv):
       for key, name in _LOGGED.items():
         log[f"/metrics/{name}"] = sum(r[key] for r in self.last_metrics.values()) / len(self.last_metrics)
       log["/metrics/nonfinite_worlds"] = sum(r["nonfinite"] for r in self.last_metrics.values())
-    for name, total in self._reward_sums.items():
-      log[f"/reward/{name}"] = float(total) / self.log_interval
+    if self._reward_sums:
+      # Every process steps as many worlds, so the mean of the processes' means is the mean over all worlds.
+      sums = self.processes.sum(torch.stack(list(self._reward_sums.values()))).tolist()
+      for name, total in zip(self._reward_sums, sums):
+        log[f"/reward/{name}"] = total / (self.log_interval * self.processes.world_size)
     self._reward_sums = {}
     return log

@@ -13,6 +13,8 @@ better than holding it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 from myodex_warp.mdp import math as mdp_math
@@ -66,10 +68,19 @@ class EpisodeMetrics:
     """Drops the sums of the episodes in progress, which a reset of every world cuts short."""
     self._sums.zero_()
 
-  def pop(self, names: tuple[str, ...]) -> dict[str, dict[str, float]]:
-    """Per-task means of the episodes finished since the last pop (tasks without one are left out)."""
-    totals = dict(zip(self._FIELDS, self._totals.to("cpu", copy=True)))
+  def pop(
+    self, names: tuple[str, ...], reduce: Callable[[torch.Tensor], torch.Tensor] | None = None
+  ) -> dict[str, dict[str, float]]:
+    """Per-task means of the episodes finished since the last pop (tasks without one are left out).
+
+    `reduce` sums the totals in place over processes that each step worlds of their own (`Processes.sum`), so
+    that the means cover all of their episodes.
+    """
+    totals = self._totals.clone()
     self._totals.zero_()
+    if reduce is not None:
+      reduce(totals)
+    totals = dict(zip(self._FIELDS, totals.cpu()))
     out = {}
     for i, name in enumerate(names):
       n = float(totals["episodes"][i])

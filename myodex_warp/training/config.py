@@ -16,6 +16,7 @@ from typing import TypeVar
 
 import tyro
 
+from myodex_warp import distributed
 from myodex_warp.envs.config import EnvCfg
 from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.sim.physics import PhysicsCfg, check_device
@@ -90,14 +91,15 @@ class TrainCfg:
   """`cpu`, `cuda` or `cuda:N`; overrides `env.device` when given."""
 
 
-def samples_per_iteration(cfg: TrainCfg) -> int:
-  return cfg.env.num_envs * cfg.runner.num_steps_per_env
+def samples_per_iteration(cfg: TrainCfg, processes: int = 1) -> int:
+  """Samples of one iteration over `processes` processes (torchrun), each stepping `env.num_envs` worlds."""
+  return cfg.env.num_envs * cfg.runner.num_steps_per_env * processes
 
 
-def total_iterations(cfg: TrainCfg) -> int:
+def total_iterations(cfg: TrainCfg, processes: int = 1) -> int:
   """The run's iteration budget: `max_samples` rounded up to whole iterations when set, else `max_iterations`."""
   if cfg.runner.max_samples > 0:
-    return math.ceil(cfg.runner.max_samples / samples_per_iteration(cfg))
+    return math.ceil(cfg.runner.max_samples / samples_per_iteration(cfg, processes))
   return cfg.runner.max_iterations
 
 
@@ -272,8 +274,10 @@ def parse_cli(
 
 
 def run_script(main: Callable[[Sequence[str] | None], object]) -> None:
-  """Runs a training script's `main`, showing a MyoDexError as one line instead of a traceback."""
+  """Runs a training script's `main`, showing a MyoDexError as one line instead of a traceback; a process
+  that trained beside others (torchrun) leaves their group at the end."""
   try:
     main(None)
   except MyoDexError as error:
     raise SystemExit(f"error: {error}") from None
+  distributed.stop()

@@ -82,13 +82,17 @@ def solve_summary(records: list[dict], budgets: tuple[int, ...], solve_success: 
 
 
 def finetune(cfg: FinetuneCfg) -> tuple[RunResult, dict]:
-  """Fine-tunes `cfg.prior` on the single task of `cfg.env.tasks`; returns the run and the finetune.json content."""
+  """Fine-tunes `cfg.prior` on the single task of `cfg.env.tasks`; returns the run and the finetune.json content
+  (empty in the processes other than process 0 of a torchrun)."""
   if not cfg.prior and not cfg.resume:
     raise MyoDexError("fine-tuning needs --prior CHECKPOINT (e.g. runs/<prior run>/latest.pt)")
   tasks = registry.resolve(cfg.env.tasks)
   if len(tasks) != 1:
     raise MyoDexError(f"fine-tuning takes one task; env.tasks {list(cfg.env.tasks)} names {len(tasks)}")
   result = train(cfg, prior=load_prior(cfg.prior) if cfg.prior else None)
+  if not result.processes.main:
+    # Under torchrun process 0 alone writes the run directory, this summary included.
+    return result, {}
   records = read_jsonl(result.run_dir / METRICS)
   summary = {"prior": cfg.prior, "task": tasks[0].name, **solve_summary(records, tuple(cfg.budgets), cfg.solve_success)}
   atomic_write_text(result.run_dir / "finetune.json", json.dumps(summary, indent=2))

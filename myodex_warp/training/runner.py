@@ -27,6 +27,14 @@ A run directory `<log_root>/<run_name>/` holds:
 A checkpoint is rsl-rl's format (`actor_state_dict`, `critic_state_dict`, `optimizer_state_dict`, `iter`) with
 `infos` = {"iteration", "samples", "wall_time", "kind", "tasks", "obs_dims", "num_actions", "actor_cfg",
 "obs_groups", "env"}: enough to resume the run and to rebuild the actor for evaluation.
+
+Under torchrun (`torchrun --nproc-per-node N train/multitask.py ...`, myodex_warp/distributed.py) every process
+steps `env.num_envs` worlds of its own, seeded `seed + rank`, and rsl-rl's PPO averages the gradients and
+syncs the observation normalisers over the processes; the policy starts from process 0's weights. Process 0
+alone writes the run directory, and what it records covers every process: `samples` counts all their samples,
+the returns, `step_reward` and the task metrics are over all their worlds, `buffers` are the most any process
+needed and `overflowed` whether any overflowed; `processes` in metrics.jsonl says how many there were. A resume
+loads the same checkpoint in every process, and may use another number of processes than the run before it.
 """
 
 from __future__ import annotations
@@ -57,6 +65,7 @@ from tensordict import TensorDict
 from torch.utils.tensorboard import SummaryWriter
 
 from myodex_warp.analysis.synergy import save_figure
+from myodex_warp.distributed import Processes
 from myodex_warp.envs.config import EnvCfg
 from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 from myodex_warp.envs.rsl_rl import RslRlVecEnv
@@ -86,6 +95,8 @@ class RunResult:
   run_dir: Path
   checkpoint: Path
   progress: Progress
+  processes: Processes = Processes()
+  """The process that returns it among those that trained (torchrun); only process 0 wrote `run_dir`."""
 
 
 # Files --------------------------------------------------------------------------------------------------------
@@ -297,11 +308,12 @@ class EpisodeReturns:
     self.count += done.sum()
     self.current *= 1.0 - done
 
-  def pop(self) -> tuple[float | None, int]:
-    total, count = float(self.total), int(self.count)
+  def pop(self, processes: Processes = Processes()) -> tuple[float | None, int]:
+    """The mean return and the number of the episodes finished since the last pop, over all `processes`."""
+    total, count = processes.sum(torch.stack((self.total, self.count))).tolist()
     self.total.zero_()
     self.count.zero_()
-    return (total / count if count else None), count
+    return (total / count if count else None), int(count)
 
 
 def _has_nan(obs: TensorDict, rewards: torch.Tensor) -> torch.Tensor:
@@ -310,7 +322,7 @@ def _has_nan(obs: TensorDict, rewards: torch.Tensor) -> torch.Tensor:
 
 
 def _metrics_record(
-  progress: Progress, dt: float, n: int, returns: tuple[float | None, int], step_reward: float, task_metrics: dict
+  progress: Progress, dt: float, n: int, returns: tuple[float | None, int], step_reward: float, task_metrics: dict, processes: int
 ) -> dict:
   tasks = {name: {"success": row["success"], "error": row["error"]} for name, row in task_metrics.items()}
   mean = lambda key: sum(t[key] for t in tasks.values()) / len(tasks) if tasks else None  # noqa: E731
@@ -319,6 +331,7 @@ def _metrics_record(
     "samples": progress.samples,
     "wall_time": round(progress.wall_time, 3),
     "samples_per_s": round(n / dt, 1),
+    "processes": processes,
     "mean_reward": returns[0],
     "step_reward": step_reward,
     "episodes": returns[1],
@@ -362,14 +375,35 @@ def plot_curve(run_dir: str | Path) -> Path:
 Prior = Callable[[OnPolicyRunner, MyoDexEnv], None]
 
 
-def build(cfg: TrainCfg) -> tuple[MyoDexEnv, RslRlVecEnv, OnPolicyRunner, dict]:
-  """The environment, its rsl-rl adapter, the runner and the runner's `train_cfg` for a resolved config."""
-  env = MyoDexEnv(cfg.env)
-  vec_env = RslRlVecEnv(env, log_interval=cfg.runner.num_steps_per_env)
+class MyoDexRunner(OnPolicyRunner):
+  """rsl-rl's OnPolicyRunner, whose processes (torchrun) may train on the CPU as well as on CUDA."""
+
+  def _configure_multi_gpu(self) -> None:
+    # rsl-rl 5.5.1 accepts only cuda:{LOCAL_RANK} and starts NCCL; this process group has gloo for the CPU and
+    # NCCL for CUDA (myodex_warp.distributed), and `train` joins it before it builds the runner. rsl-rl's PPO
+    # reads `cfg["multi_gpu"]`, and its all-reduces and broadcasts work on either backend.
+    processes = Processes.from_env()
+    self.gpu_world_size, self.gpu_global_rank, self.gpu_local_rank = processes.world_size, processes.rank, processes.local_rank
+    self.is_distributed = processes.several
+    self.cfg["multi_gpu"] = None
+    if not processes.several:
+      return
+    own = processes.device(self.device)
+    if self.device != own:
+      raise MyoDexError(f"the runner's device {self.device!r}: process {processes.rank} of {processes.world_size} trains on {own}")
+    self.cfg["multi_gpu"] = {"global_rank": processes.rank, "local_rank": processes.local_rank, "world_size": processes.world_size}
+    processes.start()
+
+
+def build(cfg: TrainCfg, processes: Processes = Processes()) -> tuple[MyoDexEnv, RslRlVecEnv, OnPolicyRunner, dict]:
+  """The environment, its rsl-rl adapter, the runner and the runner's `train_cfg` for a resolved config; among
+  several `processes` this one's share of the worlds, on its own device and seed."""
+  env = MyoDexEnv(dataclasses.replace(cfg.env, device=processes.device(cfg.env.device), seed=cfg.env.seed + processes.rank))
+  vec_env = RslRlVecEnv(env, log_interval=cfg.runner.num_steps_per_env, processes=processes)
   train_cfg = cfg_lib.rsl_rl_cfg(cfg)
   # rsl-rl's Logger is left without a directory: its learn() would re-create the TensorBoard writer and save
   # non-atomic checkpoints on every call, so `train` writes TensorBoard, metrics and checkpoints itself.
-  runner = OnPolicyRunner(vec_env, train_cfg, log_dir=None, device=str(env.device))
+  runner = MyoDexRunner(vec_env, train_cfg, log_dir=None, device=str(env.device))
   return env, vec_env, runner, train_cfg
 
 
@@ -410,27 +444,78 @@ def collect(alg, vec_env: RslRlVecEnv, obs: TensorDict, returns: EpisodeReturns,
   return Rollout(obs=obs, reward_sum=reward_sum, nan_seen=nan_seen, log=log)
 
 
-def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
-  """Runs (or resumes) PPO as configured; returns the run directory, the final checkpoint and the counters.
+OnUpdate = Callable[[OnPolicyRunner, Progress], None]
 
-  `prior(runner, env)` is called on a fresh run before the first iteration (fine-tuning loads weights there).
-  """
-  cfg = cfg_lib.resolved(cfg)
+
+def _open_run(cfg: TrainCfg) -> tuple[TrainCfg, Path, Path | None, IO[str]]:
+  """The run's config, its directory (locked), the checkpoint it resumes from, and the lock."""
   resume_from = find_resume(cfg) if cfg.resume else None
   if resume_from is not None:
     run_dir = resume_from.parent
     lock = _claim(run_dir)
-    cfg = _resumed_cfg(cfg, run_dir)
-  else:
-    run_dir = _new_run_dir(cfg)
-    lock = _claim(run_dir)
-    atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2))
-    atomic_write_text(run_dir / "versions.json", json.dumps(versions(), indent=2))
-  torch.manual_seed(cfg.seed)
-  env, vec_env, runner, train_cfg = build(cfg)
+    return _resumed_cfg(cfg, run_dir), run_dir, resume_from, lock
+  run_dir = _new_run_dir(cfg)
+  lock = _claim(run_dir)
+  atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2))
+  atomic_write_text(run_dir / "versions.json", json.dumps(versions(), indent=2))
+  return cfg, run_dir, None, lock
+
+
+def _share_run(cfg: TrainCfg, processes: Processes) -> tuple[TrainCfg, Path, Path | None, IO[str] | None]:
+  """`_open_run` in process 0, whose config, directory and checkpoint every process gets (the lock stays with
+  process 0); a MyoDexError there is raised in every process, so that none waits for the others."""
+  lock, opened = None, None
+  if processes.main:
+    try:
+      cfg, run_dir, resume_from, lock = _open_run(cfg)
+      opened = (cfg, run_dir, resume_from)
+    except MyoDexError as error:
+      opened = error
+  opened = processes.share(opened)
+  if isinstance(opened, MyoDexError):
+    raise opened
+  return (*opened, lock)
+
+
+def _most_over(processes: Processes, counts: dict) -> dict:
+  """`counts` (nested dicts of numbers and flags, the same keys in every process) with each value the most
+  any process had: buffer counts are maxima, and an overflow anywhere is one."""
+  if not processes.several:
+    return counts
+  leaves = []
+
+  def collect_leaves(tree: dict) -> None:
+    for key, value in tree.items():
+      if isinstance(value, dict):
+        collect_leaves(value)
+      else:
+        leaves.append((tree, key))
+
+  collect_leaves(counts)
+  # Host values go through gloo, which holds CPU tensors also when the run is on CUDA.
+  most = processes.max(torch.tensor([float(tree[key]) for tree, key in leaves], dtype=torch.float64))
+  for (tree, key), value in zip(leaves, most.tolist()):
+    tree[key] = type(tree[key])(value)
+  return counts
+
+
+def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None = None) -> RunResult:
+  """Runs (or resumes) PPO as configured; returns the run directory, the final checkpoint and the counters.
+
+  `prior(runner, env)` is called on a fresh run before the first iteration (fine-tuning loads weights there).
+  `on_update(runner, progress)` is called in every process after each iteration's update; the tests check with
+  it that the processes of a torchrun hold the same weights.
+  """
+  processes = Processes.from_env()
+  cfg = cfg_lib.resolved(cfg)
+  processes.start()
+  cfg, run_dir, resume_from, lock = _share_run(cfg, processes)
+  # Each process its own exploration noise, as it has its own worlds; the weights are process 0's (below).
+  torch.manual_seed(cfg.seed + processes.rank)
+  env, vec_env, runner, train_cfg = build(cfg, processes)
   # MuJoCo Warp's buffers are fixed when the env is built, and a policy overflows them only once it has learned
-  # the grasps, late in a run; MuJoCo C sizes its arena as it goes.
-  if env.backend == "warp":
+  # the grasps, late in a run; MuJoCo C sizes its arena as it goes. Every process has the same tasks' worlds.
+  if env.backend == "warp" and processes.main:
     for message in short_buffers(env.scenes, env.world_task_np, cfg.env.physics):
       warnings.warn(message, stacklevel=2)
   progress = Progress()
@@ -439,57 +524,71 @@ def train(cfg: TrainCfg, prior: Prior | None = None) -> RunResult:
     check_sizes(data["infos"], env.obs_dims, str(resume_from))
     runner.load(str(resume_from), map_location=str(env.device))
     progress = Progress(**{k: data["infos"][k] for k in ("iteration", "samples", "wall_time")})
-    _truncate_metrics(run_dir / METRICS, progress.iteration)
-    _record_resume(run_dir, progress.iteration)
-    print(f"resuming {run_dir} at iteration {progress.iteration}, {progress.samples} samples")
+    if processes.main:
+      _truncate_metrics(run_dir / METRICS, progress.iteration)
+      _record_resume(run_dir, progress.iteration)
+      print(f"resuming {run_dir} at iteration {progress.iteration}, {progress.samples} samples")
   elif prior is not None:
     prior(runner, env)
-  total = cfg_lib.total_iterations(cfg)
-  n = cfg_lib.samples_per_iteration(cfg)
-  infos = lambda: checkpoint_infos(cfg, env, progress, train_cfg["actor"], train_cfg["obs_groups"])  # noqa: E731
-  writer = SummaryWriter(log_dir=str(run_dir), purge_step=progress.iteration + 1)
   alg = runner.alg
+  if processes.several:
+    # As rsl-rl's learn() does: every process starts from process 0's weights and normalisers, which a resume
+    # or a prior loaded alike in all of them, and a fresh run initialised under process 0's seed.
+    alg.broadcast_parameters()
+  total = cfg_lib.total_iterations(cfg, processes.world_size)
+  n = cfg_lib.samples_per_iteration(cfg, processes.world_size)
+  infos = lambda: checkpoint_infos(cfg, env, progress, train_cfg["actor"], train_cfg["obs_groups"])  # noqa: E731
+  writer = SummaryWriter(log_dir=str(run_dir), purge_step=progress.iteration + 1) if processes.main else None
   alg.train_mode()
   obs = vec_env.get_observations().to(runner.device)
   returns = EpisodeReturns(env.num_envs, runner.device)
   checkpoint = resume_from or run_dir / LATEST
-  print(
-    f"run {run_dir}: {env.num_envs} worlds × {cfg.runner.num_steps_per_env} steps = {n} samples/iteration, "
-    f"{total} iterations, {len(env.task_names)} tasks"
-  )
+  if processes.main:
+    worlds = f"{processes.world_size} processes × {env.num_envs}" if processes.several else str(env.num_envs)
+    print(
+      f"run {run_dir}: {worlds} worlds × {cfg.runner.num_steps_per_env} steps = {n} samples/iteration, "
+      f"{total} iterations, {len(env.task_names)} tasks"
+    )
   while progress.iteration < total:
     start = time.time()
     rollout = collect(alg, vec_env, obs, returns, cfg.runner.num_steps_per_env)
     obs = rollout.obs
     # Checked once per iteration rather than per step, so collection never waits on the device; the env
-    # already replaces non-finite worlds, so this guards the terms themselves.
-    if bool(rollout.nan_seen):
+    # already replaces non-finite worlds, so this guards the terms themselves. Summed over the processes, so
+    # that all of them stop, none left waiting in the update's all-reduce.
+    reward_sum, nan_seen = processes.sum(torch.stack((rollout.reward_sum, rollout.nan_seen.to(rollout.reward_sum.dtype)))).tolist()
+    if nan_seen:
       raise MyoDexError(f"the environment returned NaN observations or rewards in iteration {progress.iteration + 1}")
     collect_s = time.time() - start
     with update_precision(alg, cfg.ppo.update_precision):
       losses = alg.update()
     # Once per iteration, as it synchronises with the device; the backends warn about buffers that overflowed.
-    overflow = env.physics.overflow()
+    report = env.physics.overflow()
+    overflow = _most_over(processes, {"overflowed": report.overflowed, **report.counts()})
     dt = time.time() - start
     progress.iteration += 1
     progress.samples += n
     progress.wall_time += dt
-    step_reward = float(rollout.reward_sum) / cfg.runner.num_steps_per_env
-    record = _metrics_record(progress, dt, n, returns.pop(), step_reward, vec_env.last_metrics)
-    record.update(
-      collect_s=round(collect_s, 3), update_s=round(dt - collect_s, 3), overflowed=overflow.overflowed, buffers=overflow.counts()
-    )
-    append_jsonl(run_dir / METRICS, record)
-    _log_tensorboard(writer, progress.iteration, record, losses, alg, rollout.log)
-    for name, value in _buffer_scalars(record["buffers"]):
-      writer.add_scalar(name, value, progress.iteration)
-    print(_progress_line(record, total), flush=True)
+    if on_update is not None:
+      on_update(runner, progress)
+    step_reward = reward_sum / (cfg.runner.num_steps_per_env * processes.world_size)
+    record = _metrics_record(progress, dt, n, returns.pop(processes), step_reward, vec_env.last_metrics, processes.world_size)
+    record.update(collect_s=round(collect_s, 3), update_s=round(dt - collect_s, 3), overflowed=overflow.pop("overflowed"), buffers=overflow)
+    if processes.main:
+      append_jsonl(run_dir / METRICS, record)
+      _log_tensorboard(writer, progress.iteration, record, losses, alg, rollout.log)
+      for name, value in _buffer_scalars(record["buffers"]):
+        writer.add_scalar(name, value, progress.iteration)
+      print(_progress_line(record, total), flush=True)
     if progress.iteration % cfg.runner.save_interval == 0 or progress.iteration == total:
-      checkpoint = save(runner, run_dir, progress.iteration, infos())
-  writer.close()
-  plot_curve(run_dir)
-  lock.close()
-  return RunResult(run_dir=run_dir, checkpoint=checkpoint, progress=progress)
+      checkpoint = run_dir / f"model_{progress.iteration}.pt"
+      if processes.main:
+        save(runner, run_dir, progress.iteration, infos())
+  if processes.main:
+    writer.close()
+    plot_curve(run_dir)
+    lock.close()
+  return RunResult(run_dir=run_dir, checkpoint=checkpoint, progress=progress, processes=processes)
 
 
 def _buffer_scalars(counts: dict, prefix: str = "Physics") -> list[tuple[str, int]]:

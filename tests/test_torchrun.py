@@ -1,0 +1,90 @@
+"""One policy trained by two processes under torchrun (gloo on the CPU, MuJoCo C physics), and resumed by them.
+
+The run is `tests/two_processes.py`: 2 iterations, then a resume to 3, of 4 worlds × 8 steps in each process.
+About 60 s on 2 shared cores, most of it two processes importing and building their environments.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from tiny_runs import ROOT, STEPS
+from two_processes import NUM_ENVS
+
+from myodex_warp.training import runner as runner_lib
+
+PROCESSES = 2
+SAMPLES = PROCESSES * NUM_ENVS * STEPS
+"""Samples of one iteration over both processes."""
+
+
+def _equal(a, b) -> bool:
+  """Whether two nested dicts of tensors and numbers (state dicts) hold exactly the same values."""
+  if isinstance(a, dict):
+    return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+  if isinstance(a, list | tuple):
+    return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+  if isinstance(a, torch.Tensor):
+    return torch.equal(a, b)
+  return a == b
+
+
+@pytest.fixture(scope="module")
+def two(tmp_path_factory):
+  out = tmp_path_factory.mktemp("torchrun")
+  env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+  command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(PROCESSES), "tests/two_processes.py", str(out)]
+  done = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=400)
+  assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+  dumps = {(rank, it): torch.load(out / "dumps" / f"rank{rank}_it{it}.pt", weights_only=False) for rank in range(PROCESSES) for it in (1, 2, 3)}
+  return out / "runs" / "two", dumps, done.stdout
+
+
+@pytest.mark.slow
+def test_processes_hold_the_same_policy_after_every_update(two):
+  _, dumps, _ = two
+  for it in (1, 2, 3):
+    first, second = dumps[0, it], dumps[1, it]
+    for key in ("actor_state_dict", "critic_state_dict", "optimizer_state_dict", "learning_rate"):
+      assert _equal(first[key], second[key]), (key, it)
+    # rsl-rl's normalisers count every process's samples: both processes' storage at each update.
+    for model in ("actor_state_dict", "critic_state_dict"):
+      assert int(first[model]["obs_normalizer.count"]) == it * SAMPLES
+    # The processes step worlds of their own (seeds offset by rank), so their rollouts differ.
+    assert first["step_reward"] != second["step_reward"]
+  # Each update changes the weights, so the equality above is not that of a policy that never moved.
+  for it in (2, 3):
+    assert not torch.equal(dumps[0, it]["actor_state_dict"]["mlp.0.weight"], dumps[0, it - 1]["actor_state_dict"]["mlp.0.weight"])
+
+
+@pytest.mark.slow
+def test_process_zero_writes_one_run_over_all_processes(two):
+  run_dir, dumps, stdout = two
+  names = {p.name for p in run_dir.iterdir()}
+  events = {n for n in names if n.startswith("events.out.tfevents.")}
+  # Process 0 alone writes: one event file per training call, nothing of the other process.
+  assert len(events) == 2
+  assert names - events == {"config.json", "versions.json", "metrics.jsonl", "latest.pt", "model_2.pt", "model_3.pt", "curve.png", ".lock"}
+  assert stdout.count("it 2/2") == 1 and stdout.count("it 3/3") == 1
+  records = runner_lib.read_jsonl(run_dir / "metrics.jsonl")
+  assert [r["iteration"] for r in records] == [1, 2, 3]
+  assert [r["samples"] for r in records] == [SAMPLES, 2 * SAMPLES, 3 * SAMPLES]
+  assert all(r["processes"] == PROCESSES for r in records)
+  for r in records:
+    own = [dumps[rank, r["iteration"]] for rank in range(PROCESSES)]
+    # Episodes and the mean reward per step are over both processes' worlds, from each one's own storage.
+    assert r["episodes"] == sum(d["episodes"] for d in own)
+    assert r["step_reward"] == pytest.approx(sum(d["step_reward"] for d in own) / PROCESSES, rel=1e-5)
+  assert any(r["episodes"] > 0 for r in records)
+  assert json.loads((run_dir / "config.json").read_text())["env"]["num_envs"] == NUM_ENVS
+  (resume,) = json.loads((run_dir / "versions.json").read_text())["resumes"]
+  assert resume["iteration"] == 2
+  # The checkpoint holds the policy both processes trained; the resume loaded it in both (iteration 3 agrees).
+  latest = runner_lib.load_checkpoint(run_dir / "latest.pt")
+  assert (latest["iter"], latest["infos"]["samples"]) == (3, 3 * SAMPLES)
+  assert _equal(latest["actor_state_dict"], dumps[1, 3]["actor_state_dict"])
