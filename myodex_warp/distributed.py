@@ -56,13 +56,16 @@ class Processes:
     return self.rank == 0
 
   def device(self, device: str) -> str:
-    """This process's device for a run on `device`: `cuda:{local_rank}` for `cuda`, `cpu` for `cpu`."""
+    """This process's device for a run on `device`: `cuda:{local_rank}` for `cuda`, `cpu` for `cpu`.
+
+    Among several processes a run names the kind of device only, so that every process accepts or refuses it
+    alike, before they meet.
+    """
     if not self.several or torch.device(device).type != "cuda":
       return device
-    own = f"cuda:{self.local_rank}"
-    if device not in ("cuda", own):
-      raise MyoDexError(f"device {device!r} under torchrun: give --device cuda, and each process takes cuda:LOCAL_RANK (here {own})")
-    return own
+    if device != "cuda":
+      raise MyoDexError(f"device {device!r} under torchrun: give --device cuda, and each process takes cuda:LOCAL_RANK")
+    return f"cuda:{self.local_rank}"
 
   def start(self) -> None:
     """Joins the process group (once per process; nothing for the only process)."""

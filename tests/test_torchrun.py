@@ -1,7 +1,8 @@
 """One policy trained by two processes under torchrun (gloo on the CPU, MuJoCo C physics), and resumed by them.
 
 The run is `tests/two_processes.py`: 2 iterations, then a resume to 3, of 4 worlds × 8 steps in each process.
-About 60 s on 2 shared cores, most of it two processes importing and building their environments.
+60-120 s on 2 shared cores (the more, the busier they are), most of it two processes importing and building their
+environments.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import torch
 from tiny_runs import ROOT, STEPS
 from two_processes import NUM_ENVS
 
+from myodex_warp.distributed import Processes
+from myodex_warp.errors import MyoDexError
 from myodex_warp.training import runner as runner_lib
 
 PROCESSES = 2
@@ -34,6 +37,24 @@ def _equal(a, b) -> bool:
   return a == b
 
 
+def test_processes_from_torchrun_environment(monkeypatch):
+  monkeypatch.delenv("WORLD_SIZE", raising=False)
+  assert Processes.from_env() == Processes(1, 0, 0) and Processes().device("cuda:1") == "cuda:1"
+  for name, value in (("WORLD_SIZE", "4"), ("RANK", "3"), ("LOCAL_RANK", "1")):
+    monkeypatch.setenv(name, value)
+  processes = Processes.from_env()
+  assert (processes.world_size, processes.rank, processes.local_rank, processes.main) == (4, 3, 1, False)
+  assert processes.device("cuda") == "cuda:1" and processes.device("cpu") == "cpu"
+  with pytest.raises(MyoDexError, match="device 'cuda:0' under torchrun: give --device cuda"):
+    processes.device("cuda:0")
+  monkeypatch.setenv("RANK", "4")
+  with pytest.raises(MyoDexError, match=r"RANK 4 and LOCAL_RANK 1 must lie in \[0, WORLD_SIZE 4\)"):
+    Processes.from_env()
+  monkeypatch.setenv("RANK", "one")
+  with pytest.raises(MyoDexError, match="must be integers"):
+    Processes.from_env()
+
+
 @pytest.fixture(scope="module")
 def two(tmp_path_factory):
   out = tmp_path_factory.mktemp("torchrun")
@@ -42,7 +63,7 @@ def two(tmp_path_factory):
   done = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=400)
   assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
   dumps = {(rank, it): torch.load(out / "dumps" / f"rank{rank}_it{it}.pt", weights_only=False) for rank in range(PROCESSES) for it in (1, 2, 3)}
-  return out / "runs" / "two", dumps, done.stdout
+  return out, dumps, done.stdout
 
 
 @pytest.mark.slow
@@ -64,7 +85,8 @@ def test_processes_hold_the_same_policy_after_every_update(two):
 
 @pytest.mark.slow
 def test_process_zero_writes_one_run_over_all_processes(two):
-  run_dir, dumps, stdout = two
+  out, dumps, stdout = two
+  run_dir = out / "runs" / "two"
   names = {p.name for p in run_dir.iterdir()}
   events = {n for n in names if n.startswith("events.out.tfevents.")}
   # Process 0 alone writes: one event file per training call, nothing of the other process.
@@ -80,6 +102,10 @@ def test_process_zero_writes_one_run_over_all_processes(two):
     # Episodes and the mean reward per step are over both processes' worlds, from each one's own storage.
     assert r["episodes"] == sum(d["episodes"] for d in own)
     assert r["step_reward"] == pytest.approx(sum(d["step_reward"] for d in own) / PROCESSES, rel=1e-5)
+    # So are the task metrics: the same in both processes, and counting the episodes of both.
+    assert own[0]["tasks"] == own[1]["tasks"]
+    assert sum(row["episodes"] for row in own[0]["tasks"].values()) == r["episodes"]
+    assert r["tasks"] == {task: {"success": row["success"], "error": row["error"]} for task, row in own[0]["tasks"].items()}
   assert any(r["episodes"] > 0 for r in records)
   assert json.loads((run_dir / "config.json").read_text())["env"]["num_envs"] == NUM_ENVS
   (resume,) = json.loads((run_dir / "versions.json").read_text())["resumes"]
@@ -88,3 +114,6 @@ def test_process_zero_writes_one_run_over_all_processes(two):
   latest = runner_lib.load_checkpoint(run_dir / "latest.pt")
   assert (latest["iter"], latest["infos"]["samples"]) == (3, 3 * SAMPLES)
   assert _equal(latest["actor_state_dict"], dumps[1, 3]["actor_state_dict"])
+  # The fresh run of a taken name that process 0 refused, the other process refused as well.
+  for rank in range(PROCESSES):
+    assert "already holds a run" in (out / f"refused_rank{rank}.txt").read_text()

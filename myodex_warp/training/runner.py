@@ -10,7 +10,8 @@ A run directory `<log_root>/<run_name>/` holds:
   `Physics/nefc_max`, `Physics/ncollision_max`, and `Physics/<group>/nefc_max` and so on for worlds stepped in
   groups);
 - `metrics.jsonl`: one line per iteration with the keys `iteration` (iterations done), `samples` (environment
-  samples done), `wall_time` (s of training, summed over resumed processes), `samples_per_s`, `collect_s` and
+  samples done, by all processes), `wall_time` (s of training, summed over resumed processes), `samples_per_s`,
+  `processes` (how many trained together, torchrun's WORLD_SIZE), `collect_s` and
   `update_s` (the iteration's seconds of collection, returns included, and of the PPO update), `mean_reward`
   (mean return of the episodes finished in the iteration; null if none), `step_reward` (mean reward per step),
   `episodes`, `mean_success`, `mean_error` (means over the tasks with a finished episode; null if none),
@@ -388,7 +389,7 @@ class MyoDexRunner(OnPolicyRunner):
     self.cfg["multi_gpu"] = None
     if not processes.several:
       return
-    own = processes.device(self.device)
+    own = processes.device(torch.device(self.device).type)
     if self.device != own:
       raise MyoDexError(f"the runner's device {self.device!r}: process {processes.rank} of {processes.world_size} trains on {own}")
     self.cfg["multi_gpu"] = {"global_rank": processes.rank, "local_rank": processes.local_rank, "world_size": processes.world_size}
@@ -508,6 +509,7 @@ def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None 
   """
   processes = Processes.from_env()
   cfg = cfg_lib.resolved(cfg)
+  processes.device(cfg.env.device)
   processes.start()
   cfg, run_dir, resume_from, lock = _share_run(cfg, processes)
   # Each process its own exploration noise, as it has its own worlds; the weights are process 0's (below).
