@@ -72,11 +72,10 @@ class Processes:
     if not self.several or dist.is_initialized():
       return
     backend = "gloo"
-    if torch.cuda.is_available():
+    if torch.cuda.is_available() and dist.is_nccl_available():
       # NVLink SHARP (multicast) reserves GPU memory on every rank and fails to set up where the fabric lacks it;
       # the all-reduces of a policy's gradients, a few hundred kB, gain nothing from it.
       os.environ.setdefault("NCCL_NVLS_ENABLE", "0")
-      torch.cuda.set_device(self.local_rank)
       backend = "cpu:gloo,cuda:nccl"
     dist.init_process_group(backend=backend, rank=self.rank, world_size=self.world_size)
 

@@ -394,6 +394,9 @@ class MyoDexRunner(OnPolicyRunner):
       raise MyoDexError(f"the runner's device {self.device!r}: process {processes.rank} of {processes.world_size} trains on {own}")
     self.cfg["multi_gpu"] = {"global_rank": processes.rank, "local_rank": processes.local_rank, "world_size": processes.world_size}
     processes.start()
+    if own.startswith("cuda"):
+      # NCCL sets up its communicator on the current device at the first collective of CUDA tensors.
+      torch.cuda.set_device(own)
 
 
 def build(cfg: TrainCfg, processes: Processes = Processes()) -> tuple[MyoDexEnv, RslRlVecEnv, OnPolicyRunner, dict]:
