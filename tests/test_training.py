@@ -23,7 +23,7 @@ from myodex_warp.training.distill import DistillCfg, distill
 from myodex_warp.training.evaluate import evaluate
 from tiny_runs import ROOT, SAMPLES, TASKS, script, tiny_args
 
-METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "collect_s", "update_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "mean_length", "overflowed", "buffers", "tasks"}
+METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "processes", "collect_s", "update_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "mean_length", "overflowed", "buffers", "tasks"}
 
 
 @pytest.fixture(scope="module")
@@ -280,7 +280,7 @@ def test_multitask_script_subprocess(tmp_path):
 def test_metrics_record_gives_the_episode_length_beside_the_error():
   """Two tasks' episode means, as the env reports them: the record's means over tasks and the progress line."""
   rows = {"a": {"success": 0.5, "error": 0.02, "length": 75.0}, "b": {"success": 0.1, "error": 0.06, "length": 15.0}}
-  record = runner_lib._metrics_record(runner_lib.Progress(3, 300, 12.0), 2.0, 100, (1.5, 4), 0.02, rows)
+  record = runner_lib._metrics_record(runner_lib.Progress(3, 300, 12.0), 2.0, 100, (1.5, 4), 0.02, rows, 1)
   assert record["mean_success"] == pytest.approx(0.3) and record["mean_error"] == pytest.approx(0.04)
   assert record["mean_length"] == 45.0 and record["tasks"]["b"] == rows["b"]
   record["overflowed"] = False
