@@ -16,7 +16,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "myodex_warp"
 
 # Lowest first. The top-level modules `errors`, `files` and `figures` serve every layer.
 LAYERS = (
-  ("errors", "files", "figures"),
+  ("errors", "files", "figures", "distributed"),
   ("tasks",),
   ("sim",),
   ("mdp",),
