@@ -105,7 +105,7 @@ def test_reset_rows_match_a_recomputed_context(backend, num_envs, nstep):
     result = env.step(torch.rand(env.num_envs, NU, generator=gen) * 2.0 - 1.0)
     done = result.terminated | result.time_out
     mixed += int(bool(done.any() and not done.all()))
-    expected = env._observe(env._context())
+    expected = env.observe(env._context())
     for group in ("policy", "critic"):
       assert torch.equal(result.obs[group], expected[group]), (k, group)
   assert mixed >= nstep - 1

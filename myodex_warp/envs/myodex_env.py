@@ -152,7 +152,8 @@ class MyoDexEnv:
   def _on_device(self, x: torch.Tensor) -> torch.Tensor:
     return x.to(self.device, non_blocking=True)
 
-  def _observe(self, ctx: StepContext) -> dict[str, torch.Tensor]:
+  def observe(self, ctx: StepContext) -> dict[str, torch.Tensor]:
+    """The observation groups of the state `ctx` describes (with observation noise drawn anew)."""
     cfg = self.cfg.observations
     obj_pos = ctx.obj_pos
     if cfg.noise_mm > 0.0:
@@ -169,15 +170,18 @@ class MyoDexEnv:
   def actions_to_ctrl(self, actions: torch.Tensor) -> torch.Tensor:
     return actions_to_ctrl(actions, self._muscle)
 
-  def reset(self) -> dict[str, torch.Tensor]:
-    """Resets every world to its task's pre-grasp and returns the observations."""
+  def reset(self, seed: int | None = None) -> dict[str, torch.Tensor]:
+    """Resets every world to its task's pre-grasp and returns the observations; `seed` reseeds the observation
+    noise (the only randomness of the environment)."""
+    if seed is not None:
+      self._generator.manual_seed(seed)
     self._reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
     # Otherwise the steps of the cut-short episodes would count towards the first episode after the reset
     # (an evaluation at a second noise level would differ from the same evaluation run alone).
     self.metrics.discard()
     # The reset context keeps a clock of its own: `step_count` is incremented in place.
     self._reset_ctx = dataclasses.replace(self._context(), step=torch.zeros_like(self.step_count))
-    self.obs = self._observe(self._reset_ctx)
+    self.obs = self.observe(self._reset_ctx)
     return self.obs
 
   def _reset_worlds(self, mask: torch.Tensor) -> None:
@@ -204,7 +208,7 @@ class MyoDexEnv:
     self.metrics.finish(done, self.world_task, nonfinite)
     self.nonfinite_total += nonfinite.sum()
     self._reset_worlds(done)
-    self.obs = self._observe(where_context(done, self._reset_ctx, ctx))
+    self.obs = self.observe(where_context(done, self._reset_ctx, ctx))
     return StepResult(obs=self.obs, reward=reward, terms=terms, terminated=terminated, time_out=time_out, ctx=ctx)
 
   def pop_metrics(self) -> dict[str, dict[str, float]]:

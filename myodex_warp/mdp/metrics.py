@@ -34,6 +34,7 @@ class EpisodeMetrics:
     self._sums = torch.zeros(4, nworld, device=device)
     self._hits, self._err, self._rot, self._len = self._sums
     self._totals = torch.zeros(len(self._FIELDS), ntask, device=device)
+    self._finished = torch.zeros(len(self._FIELDS), nworld, device=device)
 
   def accumulate(self, ctx: StepContext, valid: torch.Tensor) -> None:
     """Adds this step's errors of the worlds whose state is finite (`valid`, (nworld,) bool)."""
@@ -61,6 +62,12 @@ class EpisodeMetrics:
     )
     self._totals.index_add_(1, task, per_world)
     self._sums.mul_(1.0 - d)
+    self._finished = per_world
+
+  def finished(self) -> dict[str, torch.Tensor]:
+    """Each world's success, error, orientation, solved and length (nworld,) of the episode the last `finish`
+    closed; zero in the worlds whose episode goes on."""
+    return {k: self._finished[self._FIELDS.index(k)] for k in ("success", "error", "orientation", "solved", "length")}
 
   def discard(self) -> None:
     """Drops the sums of the episodes in progress, which a reset of every world cuts short."""
