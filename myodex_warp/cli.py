@@ -5,6 +5,7 @@
   myodex info TASK [--json]                    dimensions of a task's model
   myodex rollout --task T ... --out F.npz      run a policy, record reward terms, qpos, errors, dones
   myodex export-usd --task T ... --out F.usd   a rollout as a USD stage
+  myodex render --task T ... --out F.mp4       a rollout as a video (.mp4) or animated GIF (.gif), target ghost and errors drawn
   myodex eval --checkpoint C ... --json OUT    success, error and orientation per task (--noise-mm 0,10,...)
   myodex synergy --checkpoint C... --out DIR   muscle synergies of rollouts: VAF and shared synergies
   myodex noise --evals F... --out F.png        success against observation noise
@@ -113,6 +114,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
   "info": (__name__, "InfoArgs", "info_main"),
   "rollout": ("myodex_warp.envs.rollout", "RolloutArgs", "main"),
   "export-usd": ("myodex_warp.export.usd_cli", "ExportUsdArgs", "main"),
+  "render": ("myodex_warp.export.video", "RenderArgs", "main"),
   "eval": ("myodex_warp.training.evaluate", "EvalArgs", "main"),
   "synergy": ("myodex_warp.analysis.synergy", "SynergyArgs", "main"),
   "noise": ("myodex_warp.analysis.noise", "NoiseArgs", "main"),

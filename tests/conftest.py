@@ -6,8 +6,12 @@ every test module that needs a checkpoint."""
 
 import os
 
-import pytest
-from tiny_runs import script, tiny_args
+# MuJoCo picks its OpenGL backend when first imported: the rendering tests draw with Mesa's OSMesa (Debian's
+# libosmesa6, which .ci/run installs), which needs neither a display nor a GPU.
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+
+import pytest  # noqa: E402
+from tiny_runs import script, tiny_args  # noqa: E402
 
 os.environ.setdefault("WARP_CACHE_PATH", os.path.expanduser("~/.cache/warp"))
 

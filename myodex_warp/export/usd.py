@@ -30,20 +30,16 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from myodex_warp.errors import MyoDexError
+from myodex_warp.export.geometry import GHOST_COLOR, GHOST_OPACITY, geom_rgba, ghost_body_pose, quat_to_mat, visible_geoms
 
 EXTENSIONS = (".usd", ".usda", ".usdc")
-VISIBLE_GROUPS = (0, 1, 2)
-"""Geom groups MuJoCo's viewer shows by default (`mjvOption.geomgroup`); groups 3-5 hold collision geometry."""
 TENDON_WIDTH = 0.004
 """Muscle path width in metres."""
 ACT_COLOR_LOW = (0.1, 0.2, 0.8)
 ACT_COLOR_HIGH = (0.9, 0.1, 0.1)
 """Muscle colour at activation 0 and 1; activations in between are interpolated linearly."""
-GHOST_COLOR = (0.2, 0.85, 0.3)
-GHOST_OPACITY = 0.3
 PLANE_HALF_SIZE = 10.0
 """Half-size in metres drawn for a plane whose MuJoCo size is 0 (infinite)."""
-_DEFAULT_RGBA = (0.5, 0.5, 0.5, 1.0)
 _PULLEY = -2
 """`wrap_obj` value MuJoCo writes for a pulley: its wrap point is a zero placeholder that splits the path."""
 
@@ -176,36 +172,6 @@ def _vec3f(values) -> Gf.Vec3f:
   return Gf.Vec3f(*(float(v) for v in values))
 
 
-def _geom_rgba(model: mujoco.MjModel, g: int) -> np.ndarray:
-  """The colour MuJoCo draws geom `g` with: its material's, unless the geom's own rgba is not the default."""
-  rgba = model.geom_rgba[g]
-  if model.geom_matid[g] >= 0 and tuple(rgba) == _DEFAULT_RGBA:
-    return model.mat_rgba[model.geom_matid[g]]
-  return rgba
-
-
-def visible_geoms(model: mujoco.MjModel) -> np.ndarray:
-  """Ids of the geoms MuJoCo's viewer draws by default: groups 0-2 with a colour that is not transparent."""
-  return np.array(
-    [g for g in range(model.ngeom) if model.geom_group[g] in VISIBLE_GROUPS and _geom_rgba(model, g)[3] > 0],
-    dtype=np.int64,
-  )
-
-
-def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
-  """Rotation matrices (..., 3, 3) of unit quaternions (..., 4) in MuJoCo's (w, x, y, z) order."""
-  q = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
-  w, x, y, z = np.moveaxis(q, -1, 0)
-  return np.stack(
-    [
-      np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
-      np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
-      np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
-    ],
-    axis=-2,
-  )
-
-
 def _usd_matrices(pos: np.ndarray, mat: np.ndarray) -> Vt.Matrix4dArray:
   """USD transforms of poses: pos (n, 3) and rotation matrices (n, 3, 3) in MuJoCo's column-vector convention.
 
@@ -312,7 +278,7 @@ def _define_geom(stage: Usd.Stage, path: Sdf.Path, model: mujoco.MjModel, g: int
     )
   if kind != mujoco.mjtGeom.mjGEOM_MESH:
     gprim.CreateExtentAttr(UsdGeom.Boundable.ComputeExtentFromPlugins(gprim, Usd.TimeCode.Default()))
-  rgba = _geom_rgba(model, g)
+  rgba = geom_rgba(model, g)
   gprim.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set([_vec3f(rgba[:3])])
   if rgba[3] < 1:
     gprim.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.constant).Set([float(rgba[3])])
@@ -463,21 +429,13 @@ def _define_ghost(stage: Usd.Stage, prototypes: _Prototypes, model: mujoco.MjMod
       continue
     name = _identifier(model.geom(g).name, f"geom_{g}", taken)
     gprim, local = _define_geom(stage, target.GetPath().AppendChild(name), model, g, prototypes)
-    local.Set(_usd_matrices(model.geom_pos[g][None], _quat_to_mat(model.geom_quat[g])[None])[0])
+    local.Set(_usd_matrices(model.geom_pos[g][None], quat_to_mat(model.geom_quat[g])[None])[0])
     gprim.GetDisplayColorPrimvar().Set([_vec3f(GHOST_COLOR)])
     gprim.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.constant).Set([GHOST_OPACITY])
   return transform
 
 
 def _ghost_matrices(model: mujoco.MjModel, body: int, pos: np.ndarray, quat: np.ndarray) -> Vt.Matrix4dArray:
-  """USD transforms of the object body frame (nframe,) that put its inertial frame at the target pose.
-
-  MyoDM's target is the pose of the object's inertial frame (TrackEnv compares it with `xipos` and `ximat`), so
-  the body frame is the target composed with the inverse of the inertial frame's pose in the body
-  (`body_ipos`, `body_iquat`): R_body = R_target R_i^T and p_body = p_target - R_body ipos.
-  pos: (nframe, 3), quat: (nframe, 4) as (w, x, y, z).
-  """
-  rot_inertial = _quat_to_mat(model.body_iquat[body])
-  rot = _quat_to_mat(np.asarray(quat, dtype=np.float64)) @ rot_inertial.T
-  origin = np.asarray(pos, dtype=np.float64) - rot @ model.body_ipos[body]
-  return _usd_matrices(origin, rot)
+  """USD transforms of the object body frame (nframe,) that put its inertial frame at the target pose
+  (`geometry.ghost_body_pose`); pos: (nframe, 3), quat: (nframe, 4) as (w, x, y, z)."""
+  return _usd_matrices(*ghost_body_pose(model, body, pos, quat))

@@ -11,53 +11,35 @@ from pathlib import Path
 
 import numpy as np
 
-from myodex_warp.envs.rollout import RolloutArgs, make_policy, rollout_env, run_rollout
 from myodex_warp.errors import MyoDexError
+from myodex_warp.export.recorded import RecordedArgs, record
 from myodex_warp.export.usd import EXTENSIONS, UsdRollout, export_usd
 
 
 @dataclass
-class ExportUsdArgs:
+class ExportUsdArgs(RecordedArgs):
   """Export a rollout of a task as USD: hand, object, muscles coloured by activation, target ghost."""
 
-  task: str = "cup-drink1"
   out: str = "rollout.usdc"
   """Output file: .usd, .usda or .usdc."""
-  checkpoint: str | None = None
-  """A policy checkpoint (.pt); overrides --policy."""
-  policy: str = "zero"
-  """zero or random, when no checkpoint is given."""
-  worlds: int = 1
-  """Worlds laid out side by side."""
-  steps: int = 75
-  device: str = "cpu"
-  physics: str = "auto"
-  seed: int = 0
-  targets: str = "reachable"
-  """`reachable` or `myosuite` (EnvCfg.targets); the target ghost shows the target it defines."""
-  cache_dir: str | None = None
 
 
 def main(args: ExportUsdArgs) -> dict:
   if Path(args.out).suffix not in EXTENSIONS:
     raise MyoDexError(f"--out {args.out!r} must end in one of {', '.join(EXTENSIONS)}")
-  if args.worlds < 1:
-    raise MyoDexError(f"--worlds must be at least 1, got {args.worlds}")
-  env = rollout_env(RolloutArgs(task=args.task, num_envs=args.worlds, steps=args.steps, device=args.device, physics=args.physics, seed=args.seed, targets=args.targets, cache_dir=args.cache_dir))
-  policy_name = args.checkpoint or args.policy
-  rec = run_rollout(env, make_policy(env, policy_name, seed=args.seed), args.steps)
-  arrays = rec.arrays()
+  recorded = record(args)
+  arrays = recorded.arrays
   success = (arrays["pos_err"] < 0.01).mean(0)
   rollout = UsdRollout(
-    models=[env.mixed.singles[o] for o in env.mixed.world_object],
+    models=recorded.models,
     qpos=arrays["qpos"],
     act=arrays["act"],
     target_pos=arrays["target"][..., :3],
     target_quat=arrays["target"][..., 3:],
-    object_body=[env.object_body] * args.worlds,
+    object_body=[recorded.env.object_body] * args.worlds,
     metadata={
-      "tasks": ",".join(env.task_names[t] for t in env.world_task_np),
-      "policy": policy_name,
+      "tasks": ",".join(recorded.tasks),
+      "policy": recorded.policy,
       "success": float(np.mean(success)),
       "steps": args.steps,
       "targets": args.targets,

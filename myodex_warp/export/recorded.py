@@ -1,0 +1,70 @@
+"""The rollout the exports show: the worlds of a task under a policy, recorded with `run_rollout`.
+
+`myodex export-usd` and `myodex render` share its flags (`RecordedArgs`) and its recording (`record`): only
+each world's qpos, act, target and errors come back from the device, and MuJoCo C redraws them on each world's
+own task model (`Recorded.models`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from myodex_warp.envs.myodex_env import MyoDexEnv
+from myodex_warp.envs.rollout import RolloutArgs, make_policy, rollout_env, run_rollout
+from myodex_warp.errors import MyoDexError
+
+
+@dataclass
+class RecordedArgs:
+  """A rollout of a task: which worlds, which policy, which physics."""
+
+  task: str = "cup-drink1"
+  """Task name, MyoSuite id or split (comma-separated for a mix); the worlds are shared among its tasks."""
+  checkpoint: str | None = None
+  """A policy checkpoint (.pt); overrides --policy."""
+  policy: str = "zero"
+  """zero or random, when no checkpoint is given."""
+  worlds: int = 1
+  """Worlds laid out side by side."""
+  steps: int = 75
+  device: str = "cpu"
+  physics: str = "auto"
+  seed: int = 0
+  targets: str = "reachable"
+  """`reachable` or `myosuite` (EnvCfg.targets); the target ghost shows the target it defines."""
+  cache_dir: str | None = None
+
+
+@dataclass
+class Recorded:
+  """A recorded rollout; every array is indexed by step first, then world."""
+
+  env: MyoDexEnv
+  policy: str
+  arrays: dict[str, np.ndarray]
+  """`run_rollout`'s arrays: qpos, act, target (pos, quat), pos_err, done, reward."""
+
+  @property
+  def models(self) -> list[mujoco.MjModel]:
+    """Each world's own task model, which MuJoCo C draws it with."""
+    return [self.env.mixed.singles[o] for o in self.env.mixed.world_object]
+
+  @property
+  def tasks(self) -> list[str]:
+    """Each world's task name."""
+    return [self.env.task_names[t] for t in self.env.world_task_np]
+
+
+def record(args: RecordedArgs) -> Recorded:
+  """Runs `args.policy` (or the checkpoint) for `args.steps` steps in `args.worlds` worlds and records them."""
+  if args.worlds < 1:
+    raise MyoDexError(f"--worlds must be at least 1, got {args.worlds}")
+  if args.steps < 1:
+    raise MyoDexError(f"--steps must be at least 1, got {args.steps}")
+  env = rollout_env(RolloutArgs(task=args.task, num_envs=args.worlds, steps=args.steps, device=args.device, physics=args.physics, seed=args.seed, targets=args.targets, cache_dir=args.cache_dir))
+  policy = args.checkpoint or args.policy
+  rec = run_rollout(env, make_policy(env, policy, seed=args.seed), args.steps)
+  return Recorded(env=env, policy=policy, arrays=rec.arrays())
