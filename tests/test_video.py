@@ -78,14 +78,15 @@ def test_render_command_writes_a_gif_and_mp4_encodes(tmp_path):
   args = ["render", "--task", "cup-drink1,airplane-fly1", "--policy", "random", "--worlds", "2", "--steps", "3"]
   assert cli.main([*args, "--view.width", "48", "--view.height", "40", "--gif", "--out", str(out)]) == 0
   gif = Image.open(tmp_path / "clip.gif")
-  # Two worlds side by side, padded to whole 16-pixel blocks.
-  assert gif.n_frames == 3 and gif.size == (96, 48)
+  # Two worlds side by side.
+  assert gif.n_frames == 3 and gif.size == (96, 40)
   frames = np.stack([np.asarray(gif.convert("RGB"))] * 2)
   frames[1] = 255 - frames[1]
   (tmp_path / "two.mp4").write_bytes(encode(frames, ".mp4", fps=50.0))
+  # H.264 takes whole 16-pixel blocks: the 40 rows are padded to 48.
   back = iio.imread(tmp_path / "two.mp4", plugin="FFMPEG")
   assert back.shape == (2, 48, 96, 3)
-  assert np.abs(back.astype(int) - frames).mean() < 12
+  assert np.abs(back[:, :40].astype(int) - frames).mean() < 12 and back[:, 40:].max() < 40
   assert cli.main([*args, "--out", str(tmp_path / "clip.avi")]) == 2
   with pytest.raises(MyoDexError, match="unknown camera 'nope'"):
     WorldView(load_task("cup-drink1").model, 0, ViewCfg(width=16, height=16, camera="nope")).camera(None)

@@ -35,7 +35,7 @@ from myodex_warp.mdp.metrics import SUCCESS_RADIUS  # noqa: E402
 
 EXTENSIONS = (".mp4", ".gif")
 _BLOCK = 16
-"""H.264 encodes whole 16-pixel macroblocks: the mosaic is padded to a multiple of it rather than resized."""
+"""H.264 encodes whole 16-pixel macroblocks: an mp4's frames are padded (black) to a multiple, not resized."""
 
 
 @dataclass
@@ -177,10 +177,10 @@ def _write_caption(picture: np.ndarray, text: str) -> np.ndarray:
 
 
 def mosaic(pictures: list[np.ndarray], columns: int) -> np.ndarray:
-  """The pictures (height, width, 3) tiled row by row, padded to whole 16-pixel blocks."""
+  """The pictures (height, width, 3) tiled row by row, `columns` to a row."""
   h, w, _ = pictures[0].shape
   rows = -(-len(pictures) // columns)
-  out = np.zeros((-(-rows * h // _BLOCK) * _BLOCK, -(-columns * w // _BLOCK) * _BLOCK, 3), dtype=np.uint8)
+  out = np.zeros((rows * h, columns * w, 3), dtype=np.uint8)
   for k, p in enumerate(pictures):
     r, c = divmod(k, columns)
     out[r * h : (r + 1) * h, c * w : (c + 1) * w] = p
@@ -223,6 +223,8 @@ def encode(frames: np.ndarray, suffix: str, fps: float) -> bytes:
     return buffer.getvalue()
   import imageio.v3 as iio
 
+  _, h, w, _ = frames.shape
+  frames = np.pad(frames, ((0, 0), (0, -h % _BLOCK), (0, -w % _BLOCK), (0, 0)))
   return iio.imwrite("<bytes>", frames, extension=suffix, plugin="FFMPEG", fps=fps, codec="libx264", quality=8, macro_block_size=_BLOCK)
 
 
