@@ -1,5 +1,6 @@
 """Videos: MuJoCo's offscreen renderer draws the hand, the object where qpos puts it and the target ghost; the
-captions count the steps within 1 cm per episode; `myodex render` writes a GIF and an mp4 that read back.
+captions count the steps within 1 cm per episode; `myodex render` writes a GIF of a checkpoint's rollout, and
+an mp4 that reads back.
 
 Rendering runs on the CPU (OSMesa, tests/conftest.py) at a small resolution: about 3 s to set up a renderer
 for a task model, a fraction of a second a frame.
@@ -73,9 +74,9 @@ def test_captions_count_steps_within_one_centimetre_per_episode():
   assert lines[2][1].endswith("within 1 cm 2/3")
 
 
-def test_render_command_writes_a_gif_and_mp4_encodes(tmp_path):
+def test_render_command_writes_a_gif_of_a_checkpoint_and_mp4_encodes(prior, tmp_path):
   out = tmp_path / "clip.mp4"
-  args = ["render", "--task", "cup-drink1,airplane-fly1", "--policy", "random", "--worlds", "2", "--steps", "3"]
+  args = ["render", "--task", "cup-drink1,airplane-fly1", "--checkpoint", str(prior.checkpoint), "--worlds", "2", "--steps", "3"]
   assert cli.main([*args, "--view.width", "48", "--view.height", "40", "--gif", "--out", str(out)]) == 0
   gif = Image.open(tmp_path / "clip.gif")
   # Two worlds side by side.

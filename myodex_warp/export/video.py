@@ -88,6 +88,9 @@ class WorldView:
     if not view.effects:
       # Software rasterisers pay for every multisampled pixel; a GPU does not notice.
       model.vis.quality.offsamples = 0
+    # The offscreen framebuffer is the model's (640 x 480 in MyoSuite's scene); a larger picture needs a larger one.
+    model.vis.global_.offwidth = max(model.vis.global_.offwidth, view.width)
+    model.vis.global_.offheight = max(model.vis.global_.offheight, view.height)
     try:
       self.renderer = mujoco.Renderer(model, height=view.height, width=view.width)
     except Exception as e:  # MuJoCo raises plain exceptions from each OpenGL backend.
