@@ -147,7 +147,8 @@ class MyoDexEnv:
   def _on_device(self, x: torch.Tensor) -> torch.Tensor:
     return x.to(self.device, non_blocking=True)
 
-  def _observe(self, ctx: StepContext) -> dict[str, torch.Tensor]:
+  def observe(self, ctx: StepContext) -> dict[str, torch.Tensor]:
+    """The observation groups of the state `ctx` describes (with observation noise drawn anew)."""
     cfg = self.cfg.observations
     obj_pos = ctx.obj_pos
     if cfg.noise_mm > 0.0:
@@ -170,15 +171,18 @@ class MyoDexEnv:
       ctrl = action_lib.residual_arm(ctrl, actions, self.table.robot[self.world_task, frame, :NARM], self.cfg.actions.arm_scale)
     return ctrl
 
-  def reset(self) -> dict[str, torch.Tensor]:
-    """Resets every world to its task's pre-grasp and returns the observations."""
+  def reset(self, seed: int | None = None) -> dict[str, torch.Tensor]:
+    """Resets every world to its task's pre-grasp and returns the observations; `seed` reseeds the observation
+    noise (the only randomness of the environment)."""
+    if seed is not None:
+      self._generator.manual_seed(seed)
     self._reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
     # Otherwise the steps of the cut-short episodes would count towards the first episode after the reset
     # (an evaluation at a second noise level would differ from the same evaluation run alone).
     self.metrics.discard()
     # The reset context keeps a clock of its own: `step_count` is incremented in place.
     self._reset_ctx = dataclasses.replace(self._context(), step=self.step_count.clone())
-    self.obs = self._observe(self._reset_ctx)
+    self.obs = self.observe(self._reset_ctx)
     return self.obs
 
   def _reset_worlds(self, mask: torch.Tensor) -> None:
@@ -221,7 +225,7 @@ class MyoDexEnv:
     # A world reset to the pre-grasp is in the state of the last `reset()`; one reset to a reference frame is
     # not, so with reference starts the new states' context is computed.
     reset_ctx = self._context() if self.cfg.reference_starts > 0.0 else self._reset_ctx
-    self.obs = self._observe(where_context(done, reset_ctx, ctx))
+    self.obs = self.observe(where_context(done, reset_ctx, ctx))
     return StepResult(obs=self.obs, reward=reward, terms=terms, terminated=terminated, time_out=time_out, ctx=ctx)
 
   def pop_metrics(self, reduce: Callable[[torch.Tensor], torch.Tensor] | None = None) -> dict[str, dict[str, float]]:
