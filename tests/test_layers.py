@@ -16,14 +16,15 @@ PACKAGE = Path(__file__).resolve().parent.parent / "myodex_warp"
 
 # Lowest first. The top-level modules `errors`, `files` and `figures` serve every layer.
 LAYERS = (
-  ("errors", "files", "figures", "distributed"),
+  ("errors", "files", "figures"),
+  ("distributed",),
   ("tasks",),
   ("sim",),
   ("mdp",),
   ("envs",),
   ("training",),
   ("analysis", "export", "bench"),
-  ("cli",),
+  ("cli", "gym"),
   ("__main__",),
 )
 LAYER_OF = {unit: depth for depth, units in enumerate(LAYERS) for unit in units}
