@@ -14,6 +14,7 @@
   myodex parity --checkpoint C ... --out F     whether --ccd-iterations N keeps success, error, orientation within seed noise
   myodex buffers [--tasks T...]                contacts and constraint rows of each reference grasp, against the gpu preset's buffers
   myodex run-stats RUN...                      a training run's time, overflows and busiest buffers, from its directory
+  myodex peer-check [--tasks T...]            MyoSuite 2.12.2 itself (MuJoCo 3.6, own venv) against the env, step by step
 
 Every command's flags come from a dataclass through tyro (`myodex COMMAND --help`). Bad input ends with one
 line naming the bad value and what is accepted, and exit code 2; no traceback.
@@ -122,6 +123,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
   "profile-train": ("myodex_warp.bench.train_profile", "TrainProfileArgs", "main"),
   "buffers": ("myodex_warp.bench.reference_buffers", "BuffersArgs", "main"),
   "run-stats": ("myodex_warp.bench.run_stats", "RunStatsArgs", "main"),
+  "peer-check": ("myodex_warp.bench.peer_check", "PeerCheckArgs", "main"),
 }
 
 

@@ -77,7 +77,7 @@ def sha256_of(path: Path) -> str:
 
 
 @contextmanager
-def _locked(directory: Path):
+def locked(directory: Path):
   """Holds an exclusive lock on `directory/.lock` so that concurrent fetches take turns."""
   directory.mkdir(parents=True, exist_ok=True)
   with open(directory / ".lock", "w") as lock:
@@ -134,7 +134,7 @@ def fetch(override: str | os.PathLike | None = None, manifest: Manifest | None =
   target = extracted_dir(root, manifest)
   if is_complete(root, manifest):
     return target
-  with _locked(root):
+  with locked(root):
     # Another process may have finished while this one waited for the lock.
     if is_complete(root, manifest):
       return target
@@ -155,6 +155,14 @@ def fetch(override: str | os.PathLike | None = None, manifest: Manifest | None =
     finally:
       shutil.rmtree(staging, ignore_errors=True)
   return target
+
+
+def verified_archive(override: str | os.PathLike | None = None, manifest: Manifest | None = None) -> Path:
+  """The downloaded wheel itself (for the peer check's venv), downloaded if missing, its sha256 checked."""
+  manifest = manifest or load_manifest()
+  root = cache_dir(override)
+  with locked(root):
+    return _verified_archive(manifest, root)
 
 
 def myosuite_dir(override: str | os.PathLike | None = None) -> Path:
