@@ -177,31 +177,50 @@ def peer():
   except MyoDexError as e:
     pytest.skip(f"the peer venv cannot be built here: {e}")
   task = registry.get_task(TASK)
+  scene = load_task(task)
   actions = np.stack([pc.action_sequence(s, 75) for s in SEEDS])
-  return {"myosuite": pc.myosuite_traces(python, task, actions), "actions": actions, "lift_z": load_task(task).lift_z}
+  ctrl = [pc.controls(scene.model, a) for a in actions]
+  states = [pc.peer_venv.run_worker(python, "mujoco", [{"id": "s", "xml": str(pc.scene_path(task.object))}], {"s/ctrl": c, "s/qpos_init": scene.qpos_init}) for c in ctrl]
+  return {
+    "python": python,
+    "scene": scene,
+    "myosuite": pc.myosuite_traces(python, task, actions),
+    "plain_states": [{k: out[f"s/{k}"] for k in ("qpos", "qvel", "act", "xipos", "ximat")} for out in states],
+    "actions": actions,
+  }
 
 
-def mismatches(peer, **env_kwargs) -> list[dict]:
+def mismatches(peer, targets: str = "myosuite") -> set[tuple[str, str, int]]:
+  """(comparison, quantity, first step) of each mismatch of the env and of the same-version comparison."""
   tol = pc.Tolerance.load(pc.TOLERANCE_PATH, 3.0)
-  ours = pc.env_traces(TASK, peer["actions"], env_kwargs.pop("targets", "myosuite"), None)
-  return [m for a, b in zip(peer["myosuite"], ours) for m in pc.compare(a, b, tol, peer["lift_z"]).mismatches]
+  lift_z = peer["scene"].lift_z
+  ours = pc.env_traces(TASK, peer["actions"], targets, None)
+  plain = [pc.trace_from_states(peer["scene"], s) for s in peer["plain_states"]]
+  out = set()
+  for a, b, c in zip(peer["myosuite"], ours, plain):
+    out |= {("env", m["quantity"], m["step"]) for m in pc.compare(a, b, tol, lift_z).mismatches}
+    out |= {("same-version", m["quantity"], m["step"]) for m in pc.compare(a, c, pc.SAME_VERSION, lift_z).mismatches}
+  return out
 
 
 @pytest.mark.slow
 def test_myosuite_agrees_with_the_env_and_catches_three_defects(peer, monkeypatch):
-  """About 60 s on two cores (the venv, when it must be built, adds about 90 s)."""
+  """20-45 s on two cores (building the venv, where it is missing, adds 60-90 s)."""
   from myodex_warp.envs import myodex_env
+  from myodex_warp.envs.config import EnvCfg
   from myodex_warp.mdp import rewards
 
-  assert mismatches(peer) == []
+  assert mismatches(peer) == set()
   # targets="reachable": the object error is off from the reset state on.
-  assert ("obs/obj_err", 0) in {(m["quantity"], m["step"]) for m in mismatches(peer, targets="reachable")}
+  assert ("env", "obs/obj_err", 0) in mismatches(peer, targets="reachable")
   # The old muscle mapping (the raw action clamped to [0, 1]): the activations differ after the first step.
   with monkeypatch.context() as m:
     m.setattr(myodex_env, "actions_to_ctrl", lambda a, muscle: torch.where(muscle, a.clamp(0.0, 1.0), a.clamp(-1.0, 1.0)))
-    assert ("obs/act", 1) in {(x["quantity"], x["step"]) for x in mismatches(peer)}
-  # A reward weight changed by 5 %.
+    assert ("env", "obs/act", 1) in mismatches(peer)
+  # The hand-object term's weight 5 % too large in the defaults: under MyoSuite's targets the object terms are
+  # about 0.005 at these states, below the version drift of larger ones, but the same-version comparison sees it.
   with monkeypatch.context() as m:
-    weights = rewards._myosuite_weights() | {"object_tracking": 1.05}
-    m.setattr(rewards, "_myosuite_weights", lambda: weights)
-    assert "rwd/object" in {x["quantity"] for x in mismatches(peer)}
+    weights = rewards.RewardCfg().weights | {"hand_object_proximity": 1.05}
+    m.setattr(pc, "RewardCfg", lambda: rewards.RewardCfg(weights=weights))
+    m.setattr(pc, "EnvCfg", lambda **kw: EnvCfg(**kw, rewards=rewards.RewardCfg(weights=weights)))
+    assert ("same-version", "rwd/object", 1) in mismatches(peer)

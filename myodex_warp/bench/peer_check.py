@@ -21,8 +21,17 @@ same compiled scene, from the same pre-grasp, under the same controls (`--measur
 tasks and seeds and writes it to `peer_tolerance.json`); the floor covers the float32 of the env's task
 terms. A binary quantity (bonus, penalty, done) must agree, except where the state it thresholds is within
 its tolerance of the threshold on either side: then the two versions could disagree too, and the episode's
-comparison ends there. Any other difference beyond tolerance is a mismatch: the command prints it with task,
-seed, step, quantity and the excess over tolerance, and exits with code 1.
+comparison ends there. Any other difference beyond tolerance is a mismatch.
+
+A second comparison, `same-version`, removes the version drift: plain MuJoCo 3.6 in the peer venv steps the
+project's own compiled scene (`scene_path`) under the same controls, and the env's task terms score its states;
+MyoSuite must agree with that to the floor alone, over the whole episode. Measured, MyoSuite's TrackEnv and
+plain MuJoCo 3.6 on the project's scene give the same qpos to the last bit, and the env and plain MuJoCo 4.0
+agree to 1e-7 (the env's float32 actions), so the first comparison measures the MuJoCo versions and the second
+everything else: the scene, the pre-grasp, the controls, the observation, the reward terms and the termination.
+
+A mismatch in either is printed with the comparison, task, seed, step, quantity and the excess over tolerance,
+and the command exits with code 1.
 """
 
 from __future__ import annotations
@@ -269,6 +278,10 @@ class Tolerance:
     return Tolerance(envelope={q: np.asarray(raw["envelope"][q]) for q in CONTINUOUS}, margin=margin)
 
 
+SAME_VERSION = Tolerance(envelope={q: np.zeros(1) for q in CONTINUOUS}, margin=0.0)
+"""MyoSuite against the project's scene and task terms under the same MuJoCo 3.6: the floor alone."""
+
+
 def differences(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
   """The largest absolute difference of each continuous quantity (nstep+1,) between two traces: observation
   quantities at states 0..nstep, reward quantities at the state they reward (index 0 is 0)."""
@@ -333,19 +346,26 @@ def envelope(diffs: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
   return {q: np.maximum.accumulate(np.max([d[q] for d in diffs], axis=0)) for q in CONTINUOUS}
 
 
+def peer_mujoco_traces(python: Path, scene: TaskScene, ctrl: list[np.ndarray], cache_dir: str | None) -> tuple[list[dict], dict]:
+  """Plain MuJoCo 3.6 (the peer venv) on the project's compiled scene of `scene` under each control sequence,
+  scored by the env's task terms; and the peer venv's versions."""
+  xml = str(scene_path(scene.task.object, cache_dir))
+  jobs = [{"id": f"s{i}", "xml": xml} for i in range(len(ctrl))]
+  inputs = {f"s{i}/ctrl": c for i, c in enumerate(ctrl)} | {f"s{i}/qpos_init": scene.qpos_init for i in range(len(ctrl))}
+  out = peer_venv.run_worker(python, "mujoco", jobs, inputs)
+  keys = ("qpos", "qvel", "act", "xipos", "ximat")
+  traces = [trace_from_states(scene, {k: out[f"s{i}/{k}"] for k in keys}) for i in range(len(ctrl))]
+  return traces, json.loads(str(out["versions"]))
+
+
 def measure_drift(args: PeerCheckArgs, python: Path, versions: dict) -> dict:
   """Plain MuJoCo 3.6 (the peer venv) against this process's MuJoCo on each task's compiled scene."""
   diffs, episodes = [], []
   for name in registry.resolve(args.tasks):
     scene = load_task(name, args.cache_dir)
     ctrl = [controls(scene.model, action_sequence(s, args.steps)) for s in args.seeds]
-    xml = str(scene_path(scene.task.object, args.cache_dir))
-    jobs = [{"id": f"s{i}", "xml": xml} for i in range(len(ctrl))]
-    inputs = {f"s{i}/ctrl": c for i, c in enumerate(ctrl)} | {f"s{i}/qpos_init": scene.qpos_init for i in range(len(ctrl))}
-    out = peer_venv.run_worker(python, "mujoco", jobs, inputs)
-    versions["peer"] = json.loads(str(out["versions"]))
-    for i, seed in enumerate(args.seeds):
-      old = trace_from_states(scene, {k: out[f"s{i}/{k}"] for k in ("qpos", "qvel", "act", "xipos", "ximat")})
+    olds, versions["peer"] = peer_mujoco_traces(python, scene, ctrl, args.cache_dir)
+    for i, (seed, old) in enumerate(zip(args.seeds, olds)):
       new = trace_from_states(scene, mujoco_states(scene, ctrl[i]))
       d = differences(old, new)
       diffs.append(d)
@@ -358,7 +378,7 @@ def measure_drift(args: PeerCheckArgs, python: Path, versions: dict) -> dict:
   return {
     "format": TOLERANCE_FORMAT,
     "measured": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-    "command": "python -m myodex_warp peer-check --measure-drift " + " ".join(sys.argv[2:]),
+    "command": "python -m myodex_warp peer-check " + " ".join(sys.argv[2:]),
     "what": "per step, the largest |MuJoCo 3.6 - MuJoCo 4.0| of each quantity at steps <= t over the episodes, "
     "plain mj_step on the same compiled scene from the same pre-grasp under the same controls",
     "versions": versions,
@@ -388,12 +408,17 @@ def check(args: PeerCheckArgs, python: Path, tol: Tolerance, versions: dict) -> 
     t1 = time.perf_counter()
     ours = env_traces(task.name, actions, args.targets, args.cache_dir)
     t2 = time.perf_counter()
+    plain, versions["peer"] = peer_mujoco_traces(python, scene, [controls(scene.model, a) for a in actions], args.cache_dir)
+    t3 = time.perf_counter()
     episodes = []
-    for seed, a, b in zip(args.seeds, peer, ours):
+    for seed, a, b, c in zip(args.seeds, peer, ours, plain):
       r = compare(a, b, tol, scene.lift_z)
-      episodes.append({"seed": seed, **dataclasses.asdict(r)})
-      failures += [{"task": task.name, "seed": seed, **m} for m in r.mismatches]
-    tasks.append({"task": task.name, "id": task.id, "object": task.object, "splits": list(registry.splits_of(task)), "episodes": episodes, "seconds": {"myosuite": t1 - t0, "env": t2 - t1}})
+      same = compare(a, c, SAME_VERSION, scene.lift_z)
+      episodes.append({"seed": seed, **dataclasses.asdict(r), "same_version": dataclasses.asdict(same)})
+      failures += [{"task": task.name, "seed": seed, "comparison": "env", **m} for m in r.mismatches]
+      failures += [{"task": task.name, "seed": seed, "comparison": "same-version", **m} for m in same.mismatches]
+    seconds = {"myosuite": t1 - t0, "env": t2 - t1, "plain_mujoco_3.6": t3 - t2}
+    tasks.append({"task": task.name, "id": task.id, "object": task.object, "splits": list(registry.splits_of(task)), "episodes": episodes, "seconds": seconds})
     _print_task(tasks[-1])
   return {
     "format": PEER_FORMAT,
@@ -409,24 +434,27 @@ def check(args: PeerCheckArgs, python: Path, tol: Tolerance, versions: dict) -> 
   }
 
 
-HEADER = f"{'task':<24} {'split':<10} {'qpos':>7} {'qvel':>7} {'obj_err':>7} {'act':>7} {'reward':>7} {'flips':>5}  verdict"
+HEADER = f"{'task':<24} {'split':<10} {'qpos':>7} {'qvel':>7} {'obj_err':>7} {'act':>7} {'reward':>7} {'flips':>5} {'3.6':>7}  verdict"
 
 
 def _print_task(record: dict) -> None:
   """One line per task: the worst difference / tolerance over seeds and steps of the main quantities (1 is the
   tolerance; obj_err includes hand_obj_dist, reward the continuous terms), the steps at which a binary quantity
-  differs at its threshold, and the verdict."""
+  differs at its threshold, the worst ratio of the same-version comparison over every quantity (`*` where a
+  binary one differed there), and the verdict."""
   eps = record["episodes"]
 
   def ratio(*qs: str) -> str:
     return f"{max(e['worst'][q]['ratio'] for e in eps for q in qs):7.2f}"
 
   flips = sum(len(e["worst"][q]["differing_steps"]) for e in eps for q in BINARY)
-  verdict = "ok" if not any(e["mismatches"] for e in eps) else "MISMATCH"
+  same = max(e["same_version"]["worst"][q]["ratio"] for e in eps for q in CONTINUOUS)
+  same_flips = sum(len(e["same_version"]["worst"][q]["differing_steps"]) for e in eps for q in BINARY)
+  verdict = "ok" if not any(e["mismatches"] or e["same_version"]["mismatches"] for e in eps) else "MISMATCH"
   split = next((s for s in ("pretrain14", "heldout43") if s in record["splits"]), "all90")
   print(
     f"{record['task']:<24} {split:<10} {ratio('obs/qpos')} {ratio('obs/qvel')} {ratio('obs/obj_err', 'hand_obj_dist')} "
-    f"{ratio('obs/act')} {ratio('rwd/object', 'rwd/pose', 'rwd/dense')} {flips:>5}  {verdict}",
+    f"{ratio('obs/act')} {ratio('rwd/object', 'rwd/pose', 'rwd/dense')} {flips:>5} {same:7.2f}{'*' if same_flips else ' '} {verdict}",
     flush=True,
   )
 
@@ -447,7 +475,7 @@ def main(args: PeerCheckArgs) -> dict:
     atomic_write_text(args.out, json.dumps(result, indent=1) + "\n")
   for m in result["mismatches"][:20]:
     excess = m["excess"] if isinstance(m["excess"], str) else f"{m['difference']:.3g} > tolerance {m['tolerance']:.3g} by {m['excess']:.3g}"
-    print(f"mismatch: {m['task']} seed {m['seed']} step {m['step']} {m['quantity']}: {excess}", file=sys.stderr)
+    print(f"mismatch ({m['comparison']}): {m['task']} seed {m['seed']} step {m['step']} {m['quantity']}: {excess}", file=sys.stderr)
   if not result["ok"]:
     raise SystemExit(1)
   print(f"peer check passed: {len(result['tasks'])} tasks x {len(args.seeds)} seeds")
