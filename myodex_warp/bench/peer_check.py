@@ -186,7 +186,9 @@ def env_traces(scene_name: str, actions: np.ndarray, targets: str, cache_dir: st
 
 def myosuite_traces(python: Path, task: registry.TaskSpec, actions: np.ndarray) -> list[dict[str, np.ndarray]]:
   """MyoSuite TrackEnv's traces of one task (run by the worker in the peer venv)."""
-  jobs = [{"id": f"s{i}", "env_id": task.id} for i in range(len(actions))]
+  # The object by name: MyoSuite registers MyoHandPiggybankPass-v0 with the wineglass, the task is the
+  # piggybank's (tasks/myodm.json); for every other task this is the registration's own object.
+  jobs = [{"id": f"s{i}", "env_id": task.id, "kwargs": {"object_name": task.object}} for i in range(len(actions))]
   out = peer_venv.run_worker(python, "myosuite", jobs, {f"s{i}/actions": a for i, a in enumerate(actions)})
   traces = []
   for i in range(len(actions)):
@@ -447,7 +449,8 @@ def _print_task(record: dict) -> None:
   def ratio(*qs: str) -> str:
     return f"{max(e['worst'][q]['ratio'] for e in eps for q in qs):7.2f}"
 
-  flips = sum(len(e["worst"][q]["differing_steps"]) for e in eps for q in BINARY)
+  # The penalty flips with `done`; count each flip of the termination once.
+  flips = sum(len(e["worst"][q]["differing_steps"]) for e in eps for q in ("rwd/bonus", "done"))
   same = max(e["same_version"]["worst"][q]["ratio"] for e in eps for q in CONTINUOUS)
   same_flips = sum(len(e["same_version"]["worst"][q]["differing_steps"]) for e in eps for q in BINARY)
   verdict = "ok" if not any(e["mismatches"] or e["same_version"]["mismatches"] for e in eps) else "MISMATCH"

@@ -5,17 +5,17 @@
 The request names a mode, the episodes to run and the files to read and write:
 
   {"mode": "myosuite" | "mujoco", "inputs": "in.npz", "outputs": "out.npz",
-   "jobs": [{"id": "j0", "env_id": "MyoHandAirplaneFly-v0"} | {"id": "j0", "xml": "/path/scene.xml"}, ...]}
+   "jobs": [{"id": "j0", "env_id": "MyoHandAirplaneFly-v0", "kwargs": {...}} | {"id": "j0", "xml": "/path/scene.xml"}, ...]}
 
 `in.npz` holds, per job, `<id>/actions` (nstep, 45) for `myosuite` or `<id>/ctrl` (nstep, 45) and
 `<id>/qpos_init` (nq,) for `mujoco`.
 
-- `myosuite` steps MyoSuite's own `TrackEnv` (made from its gym registration id) from its reset under the
-  actions and records, at the reset and after every step, the 142-value observation, the wrist-object distance,
-  and after every step each entry of `rwd_dict` and `done`: `<id>/obs` (nstep+1, 142), `<id>/base_error`
-  (nstep+1,), `<id>/obj_com` (nstep+1, 3), `<id>/rwd/<key>` (nstep,), `<id>/done` (nstep,), and the env's reward
-  weights `<id>/weights` (a JSON string). The episode runs to its end: the caller stops
-  comparing at the first termination.
+- `myosuite` steps MyoSuite's own `TrackEnv` (made from its gym registration id, `kwargs` passed to gym.make)
+  from its reset under the actions and records, at the reset and after every step, the 142-value observation,
+  the wrist-object distance and the object COM, and after every step each entry of `rwd_dict` and `done`:
+  `<id>/obs` (nstep+1, 142), `<id>/base_error` (nstep+1,), `<id>/obj_com` (nstep+1, 3), `<id>/rwd/<key>`
+  (nstep,), `<id>/done` (nstep,), and the env's reward weights `<id>/weights` (a JSON string). The episode goes
+  on past a termination (the unwrapped env does not stop), so every step has a state to compare.
 - `mujoco` compiles the XML with this MuJoCo, resets to `qpos_init`, and per control step writes `ctrl`, takes
   10 `mj_step`s and an `mj_forward` (MyoSuite reads its observation after one), recording `<id>/qpos`,
   `<id>/qvel`, `<id>/act`, `<id>/xipos`, `<id>/ximat` (nstep+1, ...), the reset state first.
@@ -37,12 +37,12 @@ FRAME_SKIP = 10
 """Physics steps per control step (MyoSuite's TrackEnv frame_skip)."""
 
 
-def run_myosuite(env_id: str, actions: np.ndarray) -> dict[str, np.ndarray]:
+def run_myosuite(env_id: str, actions: np.ndarray, kwargs: dict) -> dict[str, np.ndarray]:
   import myosuite.envs.myo.myodm  # noqa: F401 (registers the MyoDM ids)
   from myosuite.utils import gym
 
   # The unwrapped TrackEnv: its own reset and step, without gym's time limit and checkers around them.
-  env = gym.make(env_id).unwrapped
+  env = gym.make(env_id, **kwargs).unwrapped
   obs = [np.asarray(env.reset()[0], dtype=np.float64)]
   base = [float(np.linalg.norm(env.obs_dict["base_error"]))]
   com = [np.array(env.obs_dict["curr_obj_com"], dtype=np.float64).reshape(3)]
@@ -102,7 +102,7 @@ def main(path: str) -> None:
   for job in request["jobs"]:
     key = job["id"]
     if request["mode"] == "myosuite":
-      out = run_myosuite(job["env_id"], inputs[f"{key}/actions"])
+      out = run_myosuite(job["env_id"], inputs[f"{key}/actions"], job.get("kwargs", {}))
     elif request["mode"] == "mujoco":
       out = run_mujoco(job["xml"], inputs[f"{key}/qpos_init"], inputs[f"{key}/ctrl"])
     else:
