@@ -2,7 +2,6 @@
 MyoSuite 2.12.2's own TrackEnv against the env on one task, passing as the env is and failing for each of three
 deliberate defects."""
 
-import dataclasses
 import math
 
 import numpy as np
@@ -121,7 +120,8 @@ def test_envelope_is_the_running_maximum_over_episodes():
 def test_differences_read_each_observation_block():
   rng = np.random.default_rng(1)
   a = synthetic_trace(rng)
-  for index, quantity in ((0, "obs/qpos"), (40, "obs/qvel"), (98, "obs/hand_err"), (99, "obs/placeholder"), (102, "obs/obj_err"), (141, "obs/act")):
+  blocks = ((0, "obs/qpos"), (40, "obs/qvel"), (98, "obs/hand_err"), (99, "obs/placeholder"), (102, "obs/obj_err"), (141, "obs/act"))
+  for index, quantity in blocks:
     b = {k: v.copy() for k, v in a.items()}
     b["obs"][3, index] += 0.5
     d = pc.differences(a, b)
@@ -134,14 +134,18 @@ def test_controls_are_myosuites_sigmoid_for_the_muscles():
   model = load_task("airplane-fly1").model
   actions = np.array([[0.0] * 45, [1.0] * 45, [-2.0] * 45])
   ctrl = pc.controls(model, actions)
-  np.testing.assert_allclose(ctrl[:, 6:], np.array([1 / (1 + math.exp(2.5)), 1 / (1 + math.exp(-2.5)), 1 / (1 + math.exp(7.5))])[:, None] * np.ones(39))
+  # Actions clip to [-1, 1]: 1/(1 + exp(-5 (a - 0.5))) at a = 0, 1 and -1.
+  muscle = np.array([1 / (1 + math.exp(2.5)), 1 / (1 + math.exp(-2.5)), 1 / (1 + math.exp(7.5))])
+  np.testing.assert_allclose(ctrl[:, 6:], muscle[:, None] * np.ones(39))
   np.testing.assert_array_equal(ctrl[:, :6], [[0.0] * 6, [1.0] * 6, [-1.0] * 6])
 
 
 def test_peer_rewards_use_myosuites_names():
-  terms = {k: torch.tensor([v]) for k, v in {"object_tracking": 0.3, "hand_object_proximity": 0.2, "lift_bonus": 1.0, "termination": -2.0}.items()}
+  weighted = {"object_tracking": 0.3, "hand_object_proximity": 0.2, "lift_bonus": 1.0, "termination": -2.0}
+  terms = {k: torch.tensor([v]) for k, v in weighted.items()}
   out = pc._peer_rewards(torch.tensor([-0.5]), terms)
-  assert {k: round(float(v), 6) for k, v in out.items()} == {"rwd/object": 0.5, "rwd/bonus": 1.0, "rwd/penalty": -2.0, "rwd/pose": 0.0, "rwd/dense": 0.5}
+  expected = {"rwd/object": 0.5, "rwd/bonus": 1.0, "rwd/penalty": -2.0, "rwd/pose": 0.0, "rwd/dense": 0.5}
+  assert {k: round(float(v), 6) for k, v in out.items()} == expected
 
 
 def test_a_tolerance_file_of_another_format_is_refused(tmp_path):
@@ -180,7 +184,9 @@ def peer():
   scene = load_task(task)
   actions = np.stack([pc.action_sequence(s, 75) for s in SEEDS])
   ctrl = [pc.controls(scene.model, a) for a in actions]
-  states = [pc.peer_venv.run_worker(python, "mujoco", [{"id": "s", "xml": str(pc.scene_path(task.object))}], {"s/ctrl": c, "s/qpos_init": scene.qpos_init}) for c in ctrl]
+  # Raw states, scored in each test under its own reward weights.
+  job = [{"id": "s", "xml": str(pc.scene_path(task.object))}]
+  states = [pc.peer_venv.run_worker(python, "mujoco", job, {"s/ctrl": c, "s/qpos_init": scene.qpos_init}) for c in ctrl]
   return {
     "python": python,
     "scene": scene,
@@ -224,3 +230,13 @@ def test_myosuite_agrees_with_the_env_and_catches_three_defects(peer, monkeypatc
     m.setattr(pc, "RewardCfg", lambda: rewards.RewardCfg(weights=weights))
     m.setattr(pc, "EnvCfg", lambda **kw: EnvCfg(**kw, rewards=rewards.RewardCfg(weights=weights)))
     assert ("same-version", "rwd/object", 1) in mismatches(peer)
+
+
+def test_bad_arguments_are_refused_before_the_venv_is_built(capsys, tmp_path):
+  from myodex_warp.cli import main
+
+  assert main(["peer-check", "--targets", "nope", "--cache-dir", str(tmp_path)]) == 2
+  assert "unknown targets 'nope'; accepted: myosuite, reachable" in capsys.readouterr().err
+  assert main(["peer-check", "--tasks", "nope", "--cache-dir", str(tmp_path)]) == 2
+  assert "unknown task 'nope'" in capsys.readouterr().err
+  assert not list(tmp_path.iterdir())

@@ -52,14 +52,14 @@ import torch
 from myodex_warp.bench import peer_venv
 from myodex_warp.envs.config import EnvCfg
 from myodex_warp.envs.myodex_env import NU, MyoDexEnv, muscle_actuators
-from myodex_warp.errors import MyoDexError
+from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.files import atomic_write_text
 from myodex_warp.mdp import observations as obs_lib
 from myodex_warp.mdp.context import StepContext, TaskTable, step_context
 from myodex_warp.mdp.rewards import RewardCfg, compute_rewards
 from myodex_warp.mdp.terminations import TerminationCfg, object_lost
 from myodex_warp.sim.physics import PhysicsCfg
-from myodex_warp.sim.scene import TaskScene, load_task, scene_path
+from myodex_warp.sim.scene import TARGETS, TaskScene, load_task, scene_path
 from myodex_warp.tasks import registry
 
 PEER_FORMAT = "myodex-peer-check/1"
@@ -119,6 +119,7 @@ class PeerCheckArgs:
   out: str | None = None
   """Write the result (JSON) here."""
   cache_dir: str | None = None
+  """Asset cache directory, which holds the peer venv too (default: $MYODEX_WARP_CACHE or ~/.cache/myodex-warp)."""
 
 
 # Traces -----------------------------------------------------------------------------------------------------
@@ -179,7 +180,8 @@ def env_traces(scene_name: str, actions: np.ndarray, targets: str, cache_dir: st
     result = env.step(torch.tensor(actions[:, t], dtype=torch.float32))
     states.append(_ctx_record(result.ctx, env.vocab_size))
     done = object_lost(TerminationCfg(), result.ctx)
-    rewards = _peer_rewards(result.reward + termination_weight * done, result.terms | {"termination": termination_weight * done.float()})
+    penalty = termination_weight * done.float()
+    rewards = _peer_rewards(result.reward + penalty, result.terms | {"termination": penalty})
     steps.append({k: v.double().numpy() for k, v in rewards.items()} | {"done": done.numpy()})
   return [_stack(states, w) | _stack(steps, w) for w in range(len(actions))]
 
@@ -274,6 +276,8 @@ class Tolerance:
 
   @staticmethod
   def load(path: str | Path, margin: float) -> Tolerance:
+    if not Path(path).is_file():
+      raise MyoDexError(f"tolerance file {path} does not exist; write one with `myodex peer-check --measure-drift --tolerance {path}`")
     raw = json.loads(Path(path).read_text())
     if raw.get("format") != TOLERANCE_FORMAT:
       raise MyoDexError(f"{path} is not a peer tolerance file (format {raw.get('format')!r}, expected {TOLERANCE_FORMAT!r})")
@@ -315,7 +319,9 @@ class EpisodeResult:
   mismatches: list[dict]
 
 
-def compare(reference: dict[str, np.ndarray], candidate: dict[str, np.ndarray], tol: Tolerance, lift_z: float, fail: float = 0.25) -> EpisodeResult:
+def compare(
+  reference: dict[str, np.ndarray], candidate: dict[str, np.ndarray], tol: Tolerance, lift_z: float, fail: float = 0.25
+) -> EpisodeResult:
   """Compares `candidate` (the env) with `reference` (MyoSuite) at every step (see the module docstring)."""
   diff = differences(reference, candidate)
   nstate = len(reference["obs"])
@@ -324,18 +330,25 @@ def compare(reference: dict[str, np.ndarray], candidate: dict[str, np.ndarray], 
     d = diff[q]
     limit = np.array([tol.at(q, t) for t in range(nstate)])
     ratio = d / limit
-    worst[q] = {"max": float(d.max()), "step_of_max": int(np.argmax(d)), "ratio": float(ratio.max()), "step_of_ratio": int(np.argmax(ratio))}
+    worst[q] = {
+      "max": float(d.max()),
+      "step_of_max": int(np.argmax(d)),
+      "ratio": float(ratio.max()),
+      "step_of_ratio": int(np.argmax(ratio)),
+    }
     over = np.flatnonzero(d > limit)
     if len(over):
       t = int(over[0])
-      mismatches.append({"quantity": q, "step": t, "myosuite": None, "env": None, "difference": float(d[t]), "tolerance": float(limit[t]), "excess": float(d[t] - limit[t])})
+      excess = float(d[t] - limit[t])
+      mismatches.append({"quantity": q, "step": t, "difference": float(d[t]), "tolerance": float(limit[t]), "excess": excess})
   for q in BINARY:
     differ = [t + 1 for t in range(nstate - 1) if not np.isclose(reference[q][t], candidate[q][t])]
     worst[q] = {"differing_steps": differ}
     away = [t for t in differ if not _near_threshold(reference, candidate, q, t, tol, lift_z, fail)]
     if away:
       t = away[0]
-      mismatches.append({"quantity": q, "step": t, "myosuite": float(reference[q][t - 1]), "env": float(candidate[q][t - 1]), "excess": "differs away from its threshold"})
+      values = {"myosuite": float(reference[q][t - 1]), "env": float(candidate[q][t - 1])}
+      mismatches.append({"quantity": q, "step": t, **values, "excess": "differs away from its threshold"})
   mismatches.sort(key=lambda m: m["step"])
   return EpisodeResult(worst=worst, mismatches=mismatches)
 
@@ -348,7 +361,9 @@ def envelope(diffs: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
   return {q: np.maximum.accumulate(np.max([d[q] for d in diffs], axis=0)) for q in CONTINUOUS}
 
 
-def peer_mujoco_traces(python: Path, scene: TaskScene, ctrl: list[np.ndarray], cache_dir: str | None) -> tuple[list[dict], dict]:
+def peer_mujoco_traces(
+  python: Path, scene: TaskScene, ctrl: list[np.ndarray], cache_dir: str | None
+) -> tuple[list[dict], dict]:
   """Plain MuJoCo 3.6 (the peer venv) on the project's compiled scene of `scene` under each control sequence,
   scored by the env's task terms; and the peer venv's versions."""
   xml = str(scene_path(scene.task.object, cache_dir))
@@ -374,8 +389,10 @@ def measure_drift(args: PeerCheckArgs, python: Path, versions: dict) -> dict:
       done = np.flatnonzero(old["done"])
       flips = {q: [t + 1 for t in np.flatnonzero(old[q] != new[q]).tolist()] for q in BINARY}
       at = {n: {q: float(d[q][n]) for q in CONTINUOUS} for n in (1, 10, 25, 50, args.steps) if n <= args.steps}
-      episodes.append({"task": scene.name, "seed": seed, "first_done": int(done[0]) + 1 if len(done) else None, "difference_at": at, "binary_flips": flips})
-      print(f"{scene.name:<24} seed {seed}  done at {episodes[-1]['first_done']}  qpos at 1/10/75: {d['obs/qpos'][1]:.1e} {d['obs/qpos'][min(10, args.steps)]:.1e} {d['obs/qpos'][-1]:.1e}  act {d['obs/act'].max():.1e}", flush=True)
+      first_done = int(done[0]) + 1 if len(done) else None
+      episodes.append({"task": scene.name, "seed": seed, "first_done": first_done, "difference_at": at, "binary_flips": flips})
+      qpos = " ".join(f"{d['obs/qpos'][min(n, args.steps)]:.1e}" for n in (1, 10, 75))
+      print(f"{scene.name:<24} seed {seed}  done at {first_done}  qpos at 1/10/75: {qpos}  act {d['obs/act'].max():.1e}", flush=True)
   env = envelope(diffs)
   return {
     "format": TOLERANCE_FORMAT,
@@ -397,7 +414,8 @@ def measure_drift(args: PeerCheckArgs, python: Path, versions: dict) -> dict:
 def _versions() -> dict:
   from importlib import metadata
 
-  return {"project": {"mujoco": mujoco.__version__, "torch": torch.__version__, "myodex-warp": metadata.version("myodex-warp")}}
+  project = {"mujoco": mujoco.__version__, "torch": torch.__version__, "myodex-warp": metadata.version("myodex-warp")}
+  return {"project": project}
 
 
 def check(args: PeerCheckArgs, python: Path, tol: Tolerance, versions: dict) -> dict:
@@ -420,7 +438,8 @@ def check(args: PeerCheckArgs, python: Path, tol: Tolerance, versions: dict) -> 
       failures += [{"task": task.name, "seed": seed, "comparison": "env", **m} for m in r.mismatches]
       failures += [{"task": task.name, "seed": seed, "comparison": "same-version", **m} for m in same.mismatches]
     seconds = {"myosuite": t1 - t0, "env": t2 - t1, "plain_mujoco_3.6": t3 - t2}
-    tasks.append({"task": task.name, "id": task.id, "object": task.object, "splits": list(registry.splits_of(task)), "episodes": episodes, "seconds": seconds})
+    splits = list(registry.splits_of(task))
+    tasks.append({"task": task.name, "id": task.id, "object": task.object, "splits": splits, "episodes": episodes, "seconds": seconds})
     _print_task(tasks[-1])
   return {
     "format": PEER_FORMAT,
@@ -463,6 +482,11 @@ def _print_task(record: dict) -> None:
 
 
 def main(args: PeerCheckArgs) -> dict:
+  if args.targets not in TARGETS:
+    raise unknown_value("targets", args.targets, TARGETS)
+  if args.steps < 1 or not args.seeds:
+    raise MyoDexError(f"peer-check needs --steps >= 1 and at least one seed, got --steps {args.steps} --seeds {list(args.seeds)}")
+  registry.resolve(args.tasks)
   python = peer_venv.ensure_venv(args.cache_dir)
   versions = _versions()
   if args.measure_drift:
@@ -471,13 +495,19 @@ def main(args: PeerCheckArgs) -> dict:
     print(f"wrote {args.tolerance}")
     return result
   tol = Tolerance.load(args.tolerance, args.margin)
-  print(f"MyoSuite 2.12.2 (MuJoCo {peer_venv.PEER_MUJOCO}) against MyoDexEnv (MuJoCo {mujoco.__version__}), targets={args.targets}; ratios are difference / tolerance")
+  print(
+    f"MyoSuite 2.12.2 (MuJoCo {peer_venv.PEER_MUJOCO}) against MyoDexEnv (MuJoCo {mujoco.__version__}), "
+    f"targets={args.targets}; ratios are difference / tolerance"
+  )
   print(HEADER)
   result = check(args, python, tol, versions)
   if args.out:
     atomic_write_text(args.out, json.dumps(result, indent=1) + "\n")
   for m in result["mismatches"][:20]:
-    excess = m["excess"] if isinstance(m["excess"], str) else f"{m['difference']:.3g} > tolerance {m['tolerance']:.3g} by {m['excess']:.3g}"
+    if isinstance(m["excess"], str):
+      excess = f"MyoSuite {m['myosuite']:g}, env {m['env']:g}: {m['excess']}"
+    else:
+      excess = f"{m['difference']:.3g} > tolerance {m['tolerance']:.3g} by {m['excess']:.3g}"
     print(f"mismatch ({m['comparison']}): {m['task']} seed {m['seed']} step {m['step']} {m['quantity']}: {excess}", file=sys.stderr)
   if not result["ok"]:
     raise SystemExit(1)
