@@ -13,22 +13,25 @@ after every step the check compares
   rwd/dense                                  the total reward less its two binary terms
   done                                       MyoSuite's done against the env's termination
 
-each as the largest absolute difference over its values, until the first step at which either terminates.
+each as the largest absolute difference over its values, at all states 0..75. MyoSuite's episode goes on past a
+termination, so the env runs without one (its thresholds at infinity) and its termination test with MyoSuite's
+thresholds and its penalty weight are applied to each state instead.
 
 The tolerance of a continuous quantity at step t is `margin · envelope(t) + floor`: `envelope(t)` is the
 largest difference of that quantity seen at steps <= t between plain MuJoCo 3.6 and plain MuJoCo 4.0 on the
 same compiled scene, from the same pre-grasp, under the same controls (`--measure-drift` measures it over
 tasks and seeds and writes it to `peer_tolerance.json`); the floor covers the float32 of the env's task
 terms. A binary quantity (bonus, penalty, done) must agree, except where the state it thresholds is within
-its tolerance of the threshold on either side: then the two versions could disagree too, and the episode's
-comparison ends there. Any other difference beyond tolerance is a mismatch.
+its tolerance of the threshold on either side: the two versions disagree there too. Any other difference
+beyond tolerance is a mismatch.
 
 A second comparison, `same-version`, removes the version drift: plain MuJoCo 3.6 in the peer venv steps the
 project's own compiled scene (`scene_path`) under the same controls, and the env's task terms score its states;
 MyoSuite must agree with that to the floor alone, over the whole episode. Measured, MyoSuite's TrackEnv and
 plain MuJoCo 3.6 on the project's scene give the same qpos to the last bit, and the env and plain MuJoCo 4.0
-agree to 1e-7 (the env's float32 actions), so the first comparison measures the MuJoCo versions and the second
-everything else: the scene, the pre-grasp, the controls, the observation, the reward terms and the termination.
+agree to 1e-7 (the env's float32 actions), so the first comparison sees the MuJoCo versions plus anything of
+the env's own (its action mapping, backend, context), the second the scene, the pre-grasp, the controls, the
+observation, the reward terms and the termination, to the floor.
 
 A mismatch in either is printed with the comparison, task, seed, step, quantity and the excess over tolerance,
 and the command exits with code 1.
