@@ -2,7 +2,7 @@
 
 `LearnersCfg.learners` names the learners, each `<task>` (from scratch, an `expert` run) or
 `<task>=<checkpoint>` (initialised from a prior's actor and critic with their normalisers, a `finetune` run, as
-`myodex_warp.training.finetune` does); a split name expands to one learner per task (`finetune43=runs/p/latest.pt`).
+`myodex_warp.training.finetune` does); a split name expands to one learner per task (`heldout43=runs/prior/latest.pt`).
 Every learner gets `env.num_envs` worlds; the environment holds all of them, each task's worlds contiguous
 (`world_order="grouped"`), the learners of one task one after the other. `BatchedPPO` trains each learner on its
 own worlds' samples with networks, Adam, normalisers and random streams of its own (docs/learners.md).
@@ -211,33 +211,93 @@ class GroupResult:
   progress: Progress
 
 
+def _check_unused(group_dir: Path, learners: list[Learner]) -> None:
+  """Refuses a group directory that holds a group already, or learners that already ran."""
+  if (group_dir / "config.json").exists():
+    raise MyoDexError(f"{str(group_dir)!r} already holds a group of learners; pass --resume {group_dir} or another --runner.run-name")
+  taken = [str(group_dir / learner.name) for learner in learners if (group_dir / learner.name / LATEST).exists()]
+  if taken:
+    raise MyoDexError(f"run directories {taken} already hold runs; pass --resume {group_dir} or another --runner.run-name")
+
+
+def _start_dirs(cfg: LearnersCfg, learners: list[Learner], cfgs: list[TrainCfg], group_dir: Path) -> None:
+  """Writes the group's and every learner's config.json and versions.json."""
+  recorded = json.dumps(versions(), indent=2)
+  atomic_write_text(group_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2))
+  atomic_write_text(group_dir / "versions.json", recorded)
+  for learner, learner_c in zip(learners, cfgs):
+    run_dir = group_dir / learner.name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(learner_c), indent=2))
+    atomic_write_text(run_dir / "versions.json", recorded)
+
+
+def build_algorithm(cfg: TrainCfg, env: MyoDexEnv, seeds: list[int]) -> BatchedPPO:
+  """BatchedPPO of len(seeds) learners of `env.num_envs / len(seeds)` worlds each, learner k initialised as
+  rsl-rl initialises its networks under torch's seed `seeds[k]`, and drawing its noise from a generator of it."""
+  k = len(seeds)
+  train_cfg = cfg_lib.rsl_rl_cfg(cfg)
+  models = []
+  for seed in seeds:
+    # rsl-rl initialises its layers from torch's global stream; each learner's from its own seed.
+    with torch.random.fork_rng(devices=[]):
+      torch.manual_seed(seed)
+      models.append(template_models(env.obs, train_cfg["actor"], train_cfg["critic"], train_cfg["obs_groups"]))
+  actor, critic = StackedModel(models[0][0], k, env.device), StackedModel(models[0][1], k, env.device)
+  for i, (a, c) in enumerate(models):
+    actor.load_state_dict(i, a.state_dict())
+    critic.load_state_dict(i, c.state_dict())
+  generators = [torch.Generator(device=env.device).manual_seed(seed) for seed in seeds]
+  return BatchedPPO(actor, critic, cfg.ppo, generators, env.num_envs // k, cfg.runner.num_steps_per_env, env.obs)
+
+
+def _load_start(alg: BatchedPPO, env: MyoDexEnv, learners: list[Learner], run_dirs: dict[str, Path], priors: dict, resume: bool) -> Progress:
+  """Loads each learner's prior (a fresh group) or its checkpoint of the common iteration (a resumed one)."""
+  if not resume:
+    for i, learner in enumerate(learners):
+      if learner.prior:
+        data = priors[learner.prior]
+        check_sizes(data["infos"], env.obs_dims, f"prior {learner.prior}")
+        if "critic_state_dict" not in data:
+          raise MyoDexError(f"prior {learner.prior} has no critic (a distilled student?); fine-tune from a PPO checkpoint")
+        alg.load(i, data, optimizer=False)
+    return Progress()
+  group_dir = next(iter(run_dirs.values())).parent
+  iteration = _resume_point(group_dir, learners)
+  for i, learner in enumerate(learners):
+    run_dir = run_dirs[learner.name]
+    data = load_checkpoint(run_dir / f"model_{iteration}.pt")
+    check_sizes(data["infos"], env.obs_dims, str(run_dir))
+    alg.load(i, data, optimizer=True)
+    if "generator_state" in data:
+      alg.generators[i].set_state(data["generator_state"])
+    _truncate_metrics(run_dir / METRICS, iteration)
+    _record_resume(run_dir, iteration)
+  print(f"resuming {group_dir} at iteration {iteration}")
+  return Progress(**{key: data["infos"][key] for key in ("iteration", "samples", "wall_time")})
+
+
 def train_learners(cfg: LearnersCfg) -> GroupResult:
   """Trains (or resumes) every learner of `cfg` for the configured budget; see the module docstring."""
   if cfg.ppo.update_precision != "fp32":
     raise unknown_value("update precision of the learners", cfg.ppo.update_precision, ("fp32",))
-  if cfg.resume:
+  resume = bool(cfg.resume)
+  if resume:
     cfg, group_dir = _resumed_group_cfg(cfg)
   learners = parse_learners(cfg.learners)
   # Checked before the group directory exists, so that a bad value leaves nothing behind.
   for learner in learners:
     learner_cfg(cfg, learner, Path(cfg.runner.log_root))
   env_cfg = group_env_cfg(cfg, learners)
-  priors = {} if cfg.resume else {learner.prior: load_checkpoint(learner.prior) for learner in learners if learner.prior}
-  if not cfg.resume:
+  priors = {} if resume else {learner.prior: load_checkpoint(learner.prior) for learner in learners if learner.prior}
+  if not resume:
     group_dir = _new_run_dir(cfg)
+    _check_unused(group_dir, learners)
   lock = _claim(group_dir)
   run_dirs = {learner.name: group_dir / learner.name for learner in learners}
   cfgs = [learner_cfg(cfg, learner, group_dir) for learner in learners]
-  if not cfg.resume:
-    atomic_write_text(group_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2))
-    atomic_write_text(group_dir / "versions.json", json.dumps(versions(), indent=2))
-    for learner, learner_c in zip(learners, cfgs):
-      run_dir = run_dirs[learner.name]
-      if (run_dir / LATEST).exists():
-        raise MyoDexError(f"run directory {str(run_dir)!r} already holds a run; pass --resume {group_dir}")
-      run_dir.mkdir(parents=True, exist_ok=True)
-      atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(learner_c), indent=2))
-      atomic_write_text(run_dir / "versions.json", json.dumps(versions(), indent=2))
+  if not resume:
+    _start_dirs(cfg, learners, cfgs, group_dir)
   locks = [_claim(run_dirs[learner.name]) for learner in learners]
 
   k, n, steps = len(learners), cfg.env.num_envs, cfg.runner.num_steps_per_env
@@ -247,44 +307,9 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
       warnings.warn(message, stacklevel=2)
   world_learner = torch.arange(k, device=env.device).repeat_interleave(n)
   env.metrics = LearnerMetrics(world_learner, cfg.env.episode_length, env.device)
+  alg = build_algorithm(cfg, env, [learner_seed(cfg.seed, learner.task) for learner in learners])
+  progress = _load_start(alg, env, learners, run_dirs, priors, resume)
   train_cfg = cfg_lib.rsl_rl_cfg(cfg)
-  obs_groups = train_cfg["obs_groups"]
-  seeds = [learner_seed(cfg.seed, learner.task) for learner in learners]
-  models = []
-  for seed in seeds:
-    # rsl-rl initialises its layers from torch's global stream; each learner's from its own seed.
-    with torch.random.fork_rng(devices=[]):
-      torch.manual_seed(seed)
-      models.append(template_models(env.obs, train_cfg["actor"], train_cfg["critic"], obs_groups))
-  actor, critic = StackedModel(models[0][0], k, env.device), StackedModel(models[0][1], k, env.device)
-  for i, (a, c) in enumerate(models):
-    actor.load_state_dict(i, a.state_dict())
-    critic.load_state_dict(i, c.state_dict())
-  generators = [torch.Generator(device=env.device).manual_seed(seed) for seed in seeds]
-  alg = BatchedPPO(actor, critic, cfg.ppo, generators, n, steps, env.obs)
-
-  progress = Progress()
-  if cfg.resume:
-    iteration = _resume_point(group_dir, learners)
-    for i, learner in enumerate(learners):
-      run_dir = run_dirs[learner.name]
-      data = load_checkpoint(run_dir / f"model_{iteration}.pt")
-      check_sizes(data["infos"], env.obs_dims, str(run_dir))
-      alg.load(i, data, optimizer=True)
-      if "generator_state" in data:
-        generators[i].set_state(data["generator_state"])
-      _truncate_metrics(run_dir / METRICS, iteration)
-      _record_resume(run_dir, iteration)
-    progress = Progress(**{key: data["infos"][key] for key in ("iteration", "samples", "wall_time")})
-    print(f"resuming {group_dir} at iteration {progress.iteration}")
-  else:
-    for i, learner in enumerate(learners):
-      if learner.prior:
-        data = priors[learner.prior]
-        check_sizes(data["infos"], env.obs_dims, f"prior {learner.prior}")
-        if "critic_state_dict" not in data:
-          raise MyoDexError(f"prior {learner.prior} has no critic (a distilled student?); fine-tune from a PPO checkpoint")
-        alg.load(i, data, optimizer=False)
 
   total = cfg_lib.total_iterations(cfg)
   per_learner = n * steps
@@ -325,8 +350,8 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
       record.update(collect_s=round(collect_s, 3), update_s=round(dt - collect_s, 3), overflowed=overflow.overflowed, buffers=overflow.counts())
       append_jsonl(run_dir / METRICS, record)
       if save:
-        infos = {**checkpoint_infos(learner_c, env, progress, train_cfg["actor"], obs_groups), "tasks": [learner.task]}
-        data = {**alg.save(i), "iter": progress.iteration, "infos": infos, "generator_state": generators[i].get_state()}
+        infos = {**checkpoint_infos(learner_c, env, progress, train_cfg["actor"], train_cfg["obs_groups"]), "tasks": [learner.task]}
+        data = {**alg.save(i), "iter": progress.iteration, "infos": infos, "generator_state": alg.generators[i].get_state()}
         atomic_save(data, run_dir / f"model_{progress.iteration}.pt")
         atomic_save(data, run_dir / LATEST)
     success = [row["success"] for row in metrics.values()]
@@ -336,7 +361,7 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
       f"t {progress.wall_time:.0f}s" + ("  physics buffers overflowed" if overflow.overflowed else ""),
       flush=True,
     )
-  for learner, learner_c in zip(learners, cfgs):
+  for learner in learners:
     plot_curve(run_dirs[learner.name])
     if learner.prior:
       summary = solve_summary(read_jsonl(run_dirs[learner.name] / METRICS), tuple(cfg.budgets), cfg.solve_success)
