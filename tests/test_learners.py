@@ -47,11 +47,17 @@ def _rollout(g: torch.Generator, n: int, steps: int, dims=(10, 13)) -> tuple[lis
   return obs, rewards, dones, time_outs
 
 
-def test_one_learners_update_is_rsl_rl_ppos():
+@pytest.mark.parametrize("schedule, learning_rate, atol", [("adaptive", 1e-3, 1e-6), ("fixed", 3e-2, 2e-5)])
+def test_one_learners_update_is_rsl_rl_ppos(schedule, learning_rate, atol):
   """Learner 1 of two gets rsl-rl's rollout (learner 0 other data); after GAE and one update of 2 epochs × 4
-  mini-batches with the adaptive rate, its losses, rate and weights are rsl-rl's within float32 rounding."""
+  mini-batches, its losses, rate and weights are rsl-rl's within float32 rounding. The adaptive rate changes
+  on the way; the high fixed one moves the values beyond the clip, so value clipping decides the loss.
+
+  Measured: weights within 5e-8 at the adaptive rate, 6e-6 at 3e-2, where Adam's division by the root of
+  the second moment scales the rounding of near-zero gradients by up to the rate.
+  """
   torch.set_num_threads(1)
-  cfg = TrainCfg(ppo=PpoCfg(**SMALL_PPO))
+  cfg = TrainCfg(ppo=PpoCfg(**{**SMALL_PPO, "schedule": schedule, "learning_rate": learning_rate}))
   train_cfg = rsl_rl_cfg(cfg)
   steps, n = 8, 6
   g = torch.Generator().manual_seed(3)
@@ -93,10 +99,11 @@ def test_one_learners_update_is_rsl_rl_ppos():
   losses = mine.update()
   for key in ("value", "surrogate", "entropy"):
     assert float(losses[key][1]) == pytest.approx(ref_losses[key], rel=1e-5, abs=1e-7)
-  assert float(mine.learning_rate[1]) == ref.learning_rate != cfg.ppo.learning_rate
+  assert float(mine.learning_rate[1]) == ref.learning_rate
+  assert (ref.learning_rate != learning_rate) == (schedule == "adaptive")
   for model, stacked in ((ref.actor, stacked_actor), (ref.critic, stacked_critic)):
     for name, value in model.state_dict().items():
-      torch.testing.assert_close(stacked.state_dict(1)[name], value, rtol=0, atol=1e-6, msg=name)
+      torch.testing.assert_close(stacked.state_dict(1)[name], value, rtol=0, atol=atol, msg=name)
   # The update moved the weights by far more than the tolerance.
   assert (stacked_actor.state_dict(1)["mlp.0.weight"] - actor.state_dict()["mlp.0.weight"]).abs().max() > 1e-4
 
