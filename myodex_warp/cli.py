@@ -11,6 +11,7 @@
   myodex report --runs DIR... --out F.md       Markdown tables of evaluations beside the paper's, with figures
   myodex bench                                 throughput of physics, env and training
   myodex profile-train                         where a PPO iteration's time goes: policy, env, physics, update
+  myodex bench-learners [--tasks T...]         K learners in one process against K separate single-task runs
   myodex parity --checkpoint C ... --out F     whether --ccd-iterations N keeps success, error, orientation within seed noise
   myodex buffers [--tasks T...]                contacts and constraint rows of each reference grasp, against the gpu preset's buffers
   myodex run-stats RUN...                      a training run's time, overflows and busiest buffers, from its directory
@@ -120,6 +121,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
   "bench": ("myodex_warp.bench.run", "BenchArgs", "main"),
   "parity": ("myodex_warp.bench.parity", "ParityArgs", "main"),
   "profile-train": ("myodex_warp.bench.train_profile", "TrainProfileArgs", "main"),
+  "bench-learners": ("myodex_warp.bench.learners", "BenchLearnersArgs", "main"),
   "buffers": ("myodex_warp.bench.reference_buffers", "BuffersArgs", "main"),
   "run-stats": ("myodex_warp.bench.run_stats", "RunStatsArgs", "main"),
 }
