@@ -244,15 +244,16 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
 
 
 def cpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
-  """The README's main job: 32 worlds × 32 steps on the MuJoCo C backend, about 8 minutes on 2 cores.
+  """The README's main job: 32 worlds × 32 steps on the MuJoCo C backend, 100k samples, about 7 minutes on 2 cores.
 
-  Measured on 2 cores (docs/training.md): about 900 samples/s with learning on an otherwise idle machine, so
-  300k samples (293 iterations) fit with margin for startup and a busier machine.
+  Measured on 2 idle cores (docs/training.md): 260-300 samples/s with learning, since the muscles grip (before
+  the muscle mapping was fixed the hand stayed open and the job ran at 950), so 100k samples (98 iterations) fit
+  in 10 minutes with startup even at two thirds of that pace.
   """
   return TrainCfg(
     env=EnvCfg(tasks=tuple(tasks), num_envs=32, device="cpu"),
     ppo=PpoCfg(learning_rate=1e-3, schedule="adaptive", num_mini_batches=4),
-    runner=RunnerCfg(num_steps_per_env=32, max_samples=300_000, save_interval=50),
+    runner=RunnerCfg(num_steps_per_env=32, max_samples=100_000, save_interval=25),
   )
 
 
