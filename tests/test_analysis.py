@@ -310,6 +310,7 @@ def _set_task(**fields):
     (lambda d: d["mean"].update(solved=0.5), "'solved' must be int"),
     (lambda d: d["mean"].update(solved=0), "'mean.solved' is 0 but 1 tasks are marked solved"),
     (lambda d: d["mean"].update(num_tasks=2), "'mean.num_tasks' is 2 but 1 tasks"),
+    (lambda d: d.update(targets="com"), "unknown targets 'com'; accepted: myosuite, reachable"),
   ],
 )
 def test_load_eval_rejects_malformed_documents(tmp_path, change, message):
@@ -338,6 +339,10 @@ def test_load_eval_fills_optional_fields(tmp_path):
   del doc["tasks"]["mouse-lift"]["samples_to_solve"]
   loaded = report.load_eval(_write(tmp_path, "e.json", doc))
   assert loaded["tasks"]["mouse-lift"]["samples_to_solve"] is None
+  # A document from before `targets` was recorded was evaluated on MyoSuite's.
+  assert "targets" not in doc and loaded["targets"] == "myosuite"
+  doc["targets"] = "reachable"
+  assert report.load_eval(_write(tmp_path, "r.json", doc))["targets"] == "reachable"
 
 
 def _sweep(label: str, successes: list[float]) -> list[dict]:

@@ -28,7 +28,7 @@ import numpy as np
 
 from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.tasks import registry
-from myodex_warp.training.eval_format import EVAL_FORMAT, KINDS, SOLVED_SUCCESS
+from myodex_warp.training.eval_format import EVAL_FORMAT, KINDS, SOLVED_SUCCESS, TARGETS
 
 MYODEX_LABELS = ("MyoDex", "MyoDex-14")
 _VARIANT = re.compile(r"MyoDex-(\d+)")
@@ -107,7 +107,10 @@ def load_eval(path: str | Path) -> dict:
   if not isinstance(doc, dict) or doc.get("format") != EVAL_FORMAT:
     found = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
     raise MyoDexError(f"{path}: not an eval document; expected format {EVAL_FORMAT!r}, got {found!r}")
-  _check_fields(str(path), doc, _TOP)
+  _check_fields(str(path), doc, _TOP, {"targets": str})
+  doc["targets"] = doc.get("targets") or "myosuite"
+  if doc["targets"] not in TARGETS:
+    raise MyoDexError(f"{path}: {unknown_value('targets', doc['targets'], TARGETS)}")
   if doc["kind"] not in KINDS:
     raise MyoDexError(f"{path}: {unknown_value('kind', doc['kind'], KINDS)}")
   if not doc["label"]:
@@ -302,12 +305,13 @@ def _inputs_table(evaluations: Sequence[Evaluation], base: Path) -> list[str]:
       _si(e.doc["iterations"]),
       _si(e.doc["samples"]),
       f"{e.doc['noise_mm']:g}",
+      e.doc["targets"],
       len(e.doc["tasks"]),
       f"{np.mean([t['success'] for t in e.doc['tasks'].values()]):.2f}",
     ]
     for e in evaluations
   ]
-  return _table(["File", "Kind", "Label", "Checkpoint", "Iterations", "Samples", "Noise (mm)", "Tasks", "Mean S"], rows)
+  return _table(["File", "Kind", "Label", "Checkpoint", "Iterations", "Samples", "Noise (mm)", "Targets", "Tasks", "Mean S"], rows)
 
 
 def _relative(path: Path, base: Path) -> str:

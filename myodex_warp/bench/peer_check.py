@@ -54,7 +54,8 @@ import torch
 
 from myodex_warp.bench import peer_venv
 from myodex_warp.envs.config import EnvCfg
-from myodex_warp.envs.myodex_env import NU, MyoDexEnv, muscle_actuators
+from myodex_warp.envs.myodex_env import NU, MyoDexEnv
+from myodex_warp.mdp.actions import muscle_actuators
 from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.files import atomic_write_text
 from myodex_warp.mdp import observations as obs_lib

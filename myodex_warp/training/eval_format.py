@@ -10,7 +10,8 @@ The writer defines the format and every analysis reads it (`myodex_warp.analysis
    "iterations": 12500,                   training iterations of the checkpoint
    "episodes": 10,                        evaluation episodes per task
    "noise_mm": 0.0,                       noise added to the observed object position at evaluation (Fig. A.6)
-   "targets": "reachable",                the environment's EnvCfg.targets: reachable | myosuite
+   "targets": "reachable",                EnvCfg.targets of the evaluation: reachable | myosuite (documents
+                                          written before the option have none: their targets were MyoSuite's)
    "tasks": {"cup-drink1": {
        "success": 0.83,                   S: fraction of steps with position error below 1 cm, in [0, 1]
        "error": 0.012,                    E: mean object position error, metres
@@ -31,8 +32,9 @@ a prior, whose `label` names the prior.
 from __future__ import annotations
 
 from myodex_warp.mdp.metrics import SOLVED_SUCCESS
+from myodex_warp.sim.scene import TARGETS
 
 EVAL_FORMAT = "myodex-eval/1"
 KINDS = ("expert", "scratch", "student", "prior", "finetune")
 
-__all__ = ["EVAL_FORMAT", "KINDS", "SOLVED_SUCCESS"]
+__all__ = ["EVAL_FORMAT", "KINDS", "SOLVED_SUCCESS", "TARGETS"]
