@@ -212,16 +212,15 @@ def mismatches(peer, targets: str = "myosuite") -> set[tuple[str, str, int]]:
 @pytest.mark.slow
 def test_myosuite_agrees_with_the_env_and_catches_three_defects(peer, monkeypatch):
   """20-45 s on two cores (building the venv, where it is missing, adds 60-90 s)."""
-  from myodex_warp.envs import myodex_env
   from myodex_warp.envs.config import EnvCfg
-  from myodex_warp.mdp import rewards
+  from myodex_warp.mdp import actions, rewards
 
   assert mismatches(peer) == set()
   # targets="reachable": the object error is off from the reset state on.
   assert ("env", "obs/obj_err", 0) in mismatches(peer, targets="reachable")
   # The old muscle mapping (the raw action clamped to [0, 1]): the activations differ after the first step.
   with monkeypatch.context() as m:
-    m.setattr(myodex_env, "actions_to_ctrl", lambda a, muscle: torch.where(muscle, a.clamp(0.0, 1.0), a.clamp(-1.0, 1.0)))
+    m.setattr(actions, "actions_to_ctrl", lambda a, muscle: torch.where(muscle, a.clamp(0.0, 1.0), a.clamp(-1.0, 1.0)))
     assert ("env", "obs/act", 1) in mismatches(peer)
   # The hand-object term's weight 5 % too large in the defaults: under MyoSuite's targets the object terms are
   # about 0.005 at these states, below the version drift of larger ones, but the same-version comparison sees it.

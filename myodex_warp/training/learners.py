@@ -153,8 +153,8 @@ class LearnerMetrics(EpisodeMetrics):
     super().__init__(world_learner.shape[0], int(world_learner.max()) + 1, episode_length, device)
     self.world_learner = world_learner
 
-  def finish(self, done: torch.Tensor, task: torch.Tensor, nonfinite: torch.Tensor) -> None:
-    super().finish(done, self.world_learner, nonfinite)
+  def finish(self, done: torch.Tensor, task: torch.Tensor, nonfinite: torch.Tensor, counted: torch.Tensor | None = None) -> None:
+    super().finish(done, self.world_learner, nonfinite, counted)
 
 
 class LearnerReturns:
