@@ -247,6 +247,8 @@ def test_evaluate_writes_eval_documents(prior, tmp_path):
   for level in (0, 20):
     doc = load_eval(tmp_path / f"MyoDex-2_noise{level}mm.json")
     assert doc["kind"] == "prior" and doc["noise_mm"] == level and set(doc["tasks"]) == set(TASKS)
+    # What the numbers were measured against: the targets and the action mapping of the run.
+    assert doc["targets"] == "reachable" and doc["actions"] == {"arm": "absolute", "arm_scale": 0.5}
     assert doc["mean"]["num_tasks"] == 2 and all(t["episodes"] >= 2 for t in doc["tasks"].values())
     assert doc["iterations"] == runner_lib.load_checkpoint(prior.checkpoint)["infos"]["iteration"]
 

@@ -107,7 +107,9 @@ def load_eval(path: str | Path) -> dict:
   if not isinstance(doc, dict) or doc.get("format") != EVAL_FORMAT:
     found = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
     raise MyoDexError(f"{path}: not an eval document; expected format {EVAL_FORMAT!r}, got {found!r}")
-  _check_fields(str(path), doc, _TOP, {"targets": str})
+  _check_fields(str(path), doc, _TOP, {"targets": str, "actions": dict})
+  # Documents from before the action mapping was recorded were trained and evaluated with MyoSuite's.
+  doc["actions"] = doc.get("actions") or {"arm": "absolute"}
   doc["targets"] = doc.get("targets") or "myosuite"
   if doc["targets"] not in TARGETS:
     raise MyoDexError(f"{path}: {unknown_value('targets', doc['targets'], TARGETS)}")
@@ -306,12 +308,13 @@ def _inputs_table(evaluations: Sequence[Evaluation], base: Path) -> list[str]:
       _si(e.doc["samples"]),
       f"{e.doc['noise_mm']:g}",
       e.doc["targets"],
+      e.doc["actions"].get("arm", "absolute"),
       len(e.doc["tasks"]),
       f"{np.mean([t['success'] for t in e.doc['tasks'].values()]):.2f}",
     ]
     for e in evaluations
   ]
-  return _table(["File", "Kind", "Label", "Checkpoint", "Iterations", "Samples", "Noise (mm)", "Targets", "Tasks", "Mean S"], rows)
+  return _table(["File", "Kind", "Label", "Checkpoint", "Iterations", "Samples", "Noise (mm)", "Targets", "Arm actions", "Tasks", "Mean S"], rows)
 
 
 def _relative(path: Path, base: Path) -> str:

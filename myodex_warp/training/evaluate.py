@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Annotated
 
@@ -21,6 +21,7 @@ import torch
 import tyro
 from rsl_rl.models import MLPModel
 
+from myodex_warp.envs.config import EnvCfg
 from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.envs.rsl_rl import RslRlVecEnv
 from myodex_warp.errors import MyoDexError, unknown_value
@@ -55,7 +56,7 @@ def run_episodes(env: MyoDexEnv, actor: MLPModel, stochastic: bool = False) -> d
   return vec.last_metrics
 
 
-def eval_document(checkpoint: str, infos: dict, kind: str, label: str, episodes: int, noise_mm: float, targets: str, metrics: dict) -> dict:
+def eval_document(checkpoint: str, infos: dict, kind: str, label: str, episodes: int, noise_mm: float, env_cfg: EnvCfg, metrics: dict) -> dict:
   tasks = {
     name: {
       "success": row["success"],
@@ -76,7 +77,8 @@ def eval_document(checkpoint: str, infos: dict, kind: str, label: str, episodes:
     "iterations": int(infos["iteration"]),
     "episodes": episodes,
     "noise_mm": float(noise_mm),
-    "targets": targets,
+    "targets": env_cfg.targets,
+    "actions": asdict(env_cfg.actions),
     "tasks": tasks,
     "mean": {
       "success": mean("success"),
@@ -128,7 +130,7 @@ def evaluate(
   for level in noise_mm:
     # The environment reads the noise level at every observation, so one environment serves every level.
     env.cfg.observations.noise_mm = float(level)
-    doc = eval_document(str(checkpoint), infos, kind, label, episodes, level, env_cfg.targets, run_episodes(env, actor))
+    doc = eval_document(str(checkpoint), infos, kind, label, episodes, level, env_cfg, run_episodes(env, actor))
     # The backends warn of buffers that overflowed during the level's episodes, whose metrics are then wrong.
     env.physics.overflow()
     atomic_write_text(out_dir / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', label)}_noise{level:g}mm.json", json.dumps(doc, indent=2))
