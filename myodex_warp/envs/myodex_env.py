@@ -125,6 +125,8 @@ class MyoDexEnv:
     # Whether each world's episode in progress started at the pre-grasp, as evaluation's do: only those count
     # in the episode metrics, so that training's success stays comparable with `myodex eval`'s.
     self._from_pregrasp = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+    # How many of its reference's frames a world may start at: each leaves at least one step of the episode.
+    self._start_frames = self.table.nframe[self.world_task].clamp(max=cfg.episode_length) - 1
     self.reset()
 
   # Observations ---------------------------------------------------------------------------------------------
@@ -192,9 +194,7 @@ class MyoDexEnv:
     if self.cfg.reference_starts > 0.0:
       uniform = torch.rand(2, self.num_envs, generator=self._generator, device=self.device)
       from_reference = uniform[0] < self.cfg.reference_starts
-      # A frame with at least one step of the episode after it.
-      frames = torch.minimum(self.table.nframe[self.world_task], torch.tensor(self.cfg.episode_length, device=self.device)) - 1
-      frame = (uniform[1] * frames).long()
+      frame = (uniform[1] * self._start_frames).long()
       posed = self.table.qpos_ref[self.world_task, frame].to(qpos.device)
       qpos = torch.where(from_reference.to(qpos.device)[:, None], posed, qpos)
       start = torch.where(from_reference, frame, 0)
