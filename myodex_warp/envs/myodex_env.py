@@ -2,15 +2,17 @@
 
 One `step(actions)`:
 
-1. maps the (nworld, 45) actions to controls: clipped to [-1, 1]; the 39 muscles get 1/(1 + exp(-5 (a − 0.5)))
-   and the 6 arm actuators the raw value, which MuJoCo clamps to their ctrlrange (MyoSuite's BaseV0.step);
+1. maps the (nworld, 45) actions to controls (`mdp/actions.py`): clipped to [-1, 1]; the 39 muscles get
+   1/(1 + exp(-5 (a − 0.5))) and the 6 arm actuators the raw value, which MuJoCo clamps to their ctrlrange
+   (MyoSuite's BaseV0.step), or with `actions.arm = residual` the reference's arm pose plus the scaled action;
 2. runs 10 physics steps (one CUDA graph on the GPU) and refreshes the kinematics;
 3. computes the step context, termination, time-out, reward terms and metrics of the new state; worlds whose
    state became non-finite terminate, are counted, and get zero for every reward term but the termination;
-4. resets the finished worlds to their own task's pre-grasp with their reference clock at zero;
-5. returns the observations of the new (or reset) states. A reset world's state is its task's pre-grasp
-   with zero velocity and activation at step 0, the same at every reset, so its context rows are those of
-   the context taken at the last `reset()`, not recomputed from the physics state.
+4. resets the finished worlds to their own task's pre-grasp with their reference clock at zero (or, a
+   `reference_starts` share of them, to a random reference frame with the clock there);
+5. returns the observations of the new (or reset) states. A world reset to the pre-grasp is at rest with zero
+   activation at step 0, the same at every reset, so its context rows are those of the context taken at the
+   last `reset()`; with reference starts the context of the new states is computed from the physics state.
 
 All of it is batched torch on zero-copy views of the physics state: no per-world Python and no host
 synchronisation inside a step.
@@ -174,8 +176,8 @@ class MyoDexEnv:
     return ctrl
 
   def reset(self, seed: int | None = None) -> dict[str, torch.Tensor]:
-    """Resets every world to its task's pre-grasp and returns the observations; `seed` reseeds the observation
-    noise (the only randomness of the environment)."""
+    """Resets every world to its task's pre-grasp (or, with `cfg.reference_starts`, some to reference frames) and
+    returns the observations; `seed` reseeds the environment's randomness: observation noise and start frames."""
     if seed is not None:
       self._generator.manual_seed(seed)
     self._reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
