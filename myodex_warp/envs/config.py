@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.mdp.actions import ActionCfg
+from myodex_warp.mdp.actions import check as check_actions
 from myodex_warp.mdp.observations import ObservationCfg
 from myodex_warp.mdp.rewards import RewardCfg
 from myodex_warp.mdp.terminations import TerminationCfg
 from myodex_warp.sim.physics import PhysicsCfg
+from myodex_warp.sim.scene import TARGETS
 
 
 @dataclass
@@ -45,6 +48,15 @@ class EnvCfg:
   observations: ObservationCfg = field(default_factory=ObservationCfg)
   rewards: RewardCfg = field(default_factory=RewardCfg)
   terminations: TerminationCfg = field(default_factory=TerminationCfg)
+
+
+def check_task_options(cfg: EnvCfg) -> None:
+  """Raises MyoDexError for targets, an action mapping or a share of reference starts the env cannot use."""
+  if cfg.targets not in TARGETS:
+    raise unknown_value("targets", cfg.targets, TARGETS)
+  check_actions(cfg.actions)
+  if not 0.0 <= cfg.reference_starts <= 1.0:
+    raise MyoDexError(f"reference_starts is {cfg.reference_starts}; give the fraction of resets in [0, 1]")
 
 
 def env_cfg(**overrides) -> EnvCfg:

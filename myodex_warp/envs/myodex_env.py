@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from myodex_warp.envs.config import EnvCfg
-from myodex_warp.errors import MyoDexError, unknown_value
+from myodex_warp.envs.config import EnvCfg, check_task_options
+from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp import actions as action_lib
 from myodex_warp.mdp import observations as obs_lib
 from myodex_warp.mdp.context import StepContext, TaskTable, step_context, where_context
@@ -37,7 +37,7 @@ from myodex_warp.mdp.rewards import compute_rewards
 from myodex_warp.mdp.terminations import object_lost
 from myodex_warp.sim import mixed as mixed_lib
 from myodex_warp.sim.physics import check_device, make_physics, resolve_backend
-from myodex_warp.sim.scene import NARM, TARGETS, TaskScene, load_task
+from myodex_warp.sim.scene import NARM, TaskScene, load_task
 from myodex_warp.tasks import registry
 
 NU = 45
@@ -91,11 +91,7 @@ class MyoDexEnv:
 
   def __init__(self, cfg: EnvCfg):
     self.cfg = cfg
-    if cfg.targets not in TARGETS:
-      raise unknown_value("targets", cfg.targets, TARGETS)
-    action_lib.check(cfg.actions)
-    if not 0.0 <= cfg.reference_starts <= 1.0:
-      raise MyoDexError(f"reference_starts is {cfg.reference_starts}; give the fraction of resets in [0, 1]")
+    check_task_options(cfg)
     self.device = check_device(cfg.device)
     self.backend = resolve_backend(cfg.physics.backend, self.device)
     self.scenes: list[TaskScene] = [load_task(t, cfg.cache_dir) for t in registry.resolve(cfg.tasks)]

@@ -17,11 +17,9 @@ from typing import TypeVar
 import tyro
 
 from myodex_warp import distributed
-from myodex_warp.envs.config import EnvCfg
+from myodex_warp.envs.config import EnvCfg, check_task_options
 from myodex_warp.errors import MyoDexError, unknown_value
-from myodex_warp.mdp.actions import check as action_check
 from myodex_warp.sim.physics import PhysicsCfg, check_device
-from myodex_warp.sim.scene import TARGETS
 from myodex_warp.tasks import registry
 
 KINDS = ("prior", "expert", "finetune")
@@ -132,11 +130,7 @@ def check(cfg: TrainCfg) -> None:
   # The environment checks these too, but only after the run directory exists; a bad device or task name
   # would leave a run behind that holds a config and nothing else.
   check_device(cfg.env.device)
-  if cfg.env.targets not in TARGETS:
-    raise unknown_value("targets", cfg.env.targets, TARGETS)
-  action_check(cfg.env.actions)
-  if not 0.0 <= cfg.env.reference_starts <= 1.0:
-    raise MyoDexError(f"env.reference_starts is {cfg.env.reference_starts}; give the fraction of resets in [0, 1]")
+  check_task_options(cfg.env)
   registry.resolve(cfg.env.tasks)
 
 
