@@ -16,7 +16,7 @@ import torch
 
 from myodex_warp.mdp import math as mdp_math
 from myodex_warp.sim.scene import NARM, TaskScene
-from myodex_warp.tasks.reference import NROBOT, reference_qpos
+from myodex_warp.tasks.reference import NROBOT
 
 CONTROL_DT = 0.02
 """Seconds per control step (10 physics steps of 2 ms), the spacing of the reference frames."""
@@ -60,7 +60,7 @@ class TaskTable:
       object=padded([s.object_targets(targets) for s in scenes]),
       nframe=torch.tensor([s.reference.nframe for s in scenes], device=device),
       qpos_init=torch.tensor(np.stack([s.qpos_init for s in scenes]), dtype=torch.float64, device=device),
-      qpos_ref=padded([reference_qpos(s.reference, s.model.qpos0) for s in scenes], torch.float64),
+      qpos_ref=padded([s.reference_qpos for s in scenes], torch.float64),
       lift_z=torch.tensor([s.lift_z for s in scenes], dtype=torch.float32, device=device),
       vocab_index=torch.tensor([vocabulary.index(s.name) for s in scenes], device=device),
     )

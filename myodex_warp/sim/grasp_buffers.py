@@ -24,7 +24,6 @@ import numpy as np
 from myodex_warp.sim.mixed import set_options
 from myodex_warp.sim.physics import PhysicsCfg
 from myodex_warp.sim.scene import TaskScene
-from myodex_warp.tasks.reference import reference_qpos
 
 
 def reference_counts(scene: TaskScene, multiccd: bool, ccd_iterations: int | None) -> dict:
@@ -34,7 +33,7 @@ def reference_counts(scene: TaskScene, multiccd: bool, ccd_iterations: int | Non
   set_options(model, ccd_iterations, multiccd)
   data = mujoco.MjData(model)
   ncon, nefc = [], []
-  for qpos in reference_qpos(scene.reference, scene.qpos_init):
+  for qpos in scene.reference_qpos:
     data.qpos[:] = qpos
     mujoco.mj_forward(model, data)
     ncon.append(data.ncon)

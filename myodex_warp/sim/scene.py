@@ -89,6 +89,8 @@ class TaskScene:
   wrist_body: int
   lift_z: float
   """Object COM height at qpos0 plus LIFT_THRESHOLD."""
+  reference_qpos: np.ndarray
+  """(nframe, nq) qpos of each reference frame: the hand at its target, the object's joints at its target pose."""
   reachable_pose: np.ndarray
   """(nframe, 7) the object's inertial-frame pose, COM (xipos) and quaternion of ximat (w >= 0), with each
   reference frame's hand and object pose in the joints."""
@@ -129,6 +131,7 @@ def load_task(name: str | registry.TaskSpec, cache: str | os.PathLike | None = N
   lift_z = float(data.xipos[object_body, 2]) + LIFT_THRESHOLD
   if model.nq != NROBOT + 6:
     raise MyoDexError(f"scene for {task.object} has nq {model.nq}, expected {NROBOT + 6}")
+  frames_qpos = reference_qpos(reference, model.qpos0)
   return TaskScene(
     task=task,
     model=model,
@@ -137,7 +140,8 @@ def load_task(name: str | registry.TaskSpec, cache: str | os.PathLike | None = N
     object_body=object_body,
     wrist_body=model.body(WRIST_BODY).id,
     lift_z=lift_z,
-    reachable_pose=inertial_poses(model, object_body, reference_qpos(reference, model.qpos0)),
+    reference_qpos=frames_qpos,
+    reachable_pose=inertial_poses(model, object_body, frames_qpos),
   )
 
 
