@@ -7,7 +7,6 @@ synergy recordings. A policy is `zero`, `random` (uniform in [-1, 1], seeded), a
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +23,11 @@ Policy = Callable[[dict[str, torch.Tensor]], torch.Tensor]
 
 
 def make_policy(env: MyoDexEnv, policy: str, actions: str | None = None, seed: int = 0) -> Policy:
-  """The policy named by `policy` (zero, random or a checkpoint path), or the actions stored in `actions`."""
+  """The policy named by `policy` (zero, random or a checkpoint path), or the actions stored in `actions`.
+
+  A checkpoint also sets `env`'s action mapping to the one it was trained with, and warns when the env's
+  targets are not the ones it was trained on.
+  """
   n = env.num_envs
   if actions is not None:
     stored = np.load(actions)
@@ -50,12 +53,12 @@ def make_policy(env: MyoDexEnv, policy: str, actions: str | None = None, seed: i
     from tensordict import TensorDict
 
     from myodex_warp.training.evaluate import load_policy
-    from myodex_warp.training.runner import checkpoint_targets, load_checkpoint
+    from myodex_warp.training.runner import env_cfg_from_infos, load_checkpoint, warn_other_targets
 
     data = load_checkpoint(policy)
-    trained = checkpoint_targets(data["infos"])
-    if trained != env.cfg.targets:
-      warnings.warn(f"checkpoint {policy} was trained with targets={trained!r} and runs here with targets={env.cfg.targets!r}", stacklevel=2)
+    warn_other_targets(data["infos"], env.cfg.targets, f"checkpoint {policy}")
+    # The policy's actions mean what they meant in training: the env maps them as the checkpoint's did.
+    env.cfg.actions = env_cfg_from_infos(data["infos"]).actions
     actor = load_policy(data, env, policy)
     return lambda obs: actor(TensorDict(obs, batch_size=[n], device=env.device))
   raise MyoDexError(f"unknown policy {policy!r}; accepted: zero, random, or a checkpoint file (.pt)")

@@ -638,6 +638,15 @@ def checkpoint_targets(infos: dict) -> str:
   return infos["env"].get("targets", "myosuite")
 
 
+def warn_other_targets(infos: dict, targets: str, where: str) -> str:
+  """The checkpoint's targets; warns when `targets` (non-empty) differs, since the policy then tracks positions
+  it was not trained to reach."""
+  trained = checkpoint_targets(infos)
+  if targets and targets != trained:
+    warnings.warn(f"{where} was trained with targets={trained!r} and runs here with targets={targets!r}", stacklevel=3)
+  return trained
+
+
 def env_cfg_from_infos(infos: dict, targets: str = "", **overrides) -> EnvCfg:
   """The environment a checkpoint was trained in, to run its policy: every episode starts at the pre-grasp,
   whatever share of training's started at reference frames, with `overrides` of top-level fields.
@@ -645,8 +654,6 @@ def env_cfg_from_infos(infos: dict, targets: str = "", **overrides) -> EnvCfg:
   `targets` empty keeps the checkpoint's targets; another setting than the checkpoint's warns, since the policy
   then tracks positions it was not trained to reach. The action mapping is always the checkpoint's.
   """
-  trained = checkpoint_targets(infos)
-  if targets and targets != trained:
-    warnings.warn(f"the checkpoint was trained with targets={trained!r} and runs here with targets={targets!r}", stacklevel=2)
+  trained = warn_other_targets(infos, targets, "the checkpoint")
   cfg = from_dict(EnvCfg, infos["env"])
   return dataclasses.replace(cfg, targets=targets or trained, **{"reference_starts": 0.0, **overrides})
