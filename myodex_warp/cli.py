@@ -10,6 +10,7 @@
   myodex synergy --checkpoint C... --out DIR   muscle synergies of rollouts: VAF and shared synergies
   myodex noise --evals F... --out F.png        success against observation noise
   myodex report --runs DIR... --out F.md       Markdown tables of evaluations beside the paper's, with figures
+  myodex study --runs DIR... --out F           a recipe study: one row a run (flags, card, samples, minutes, eval S/E/O), S and E curves
   myodex bench                                 throughput of physics, env and training
   myodex profile-train                         where a PPO iteration's time goes: policy, env, physics, update
   myodex bench-learners [--tasks T...]         K learners in one process against K separate single-task runs
@@ -123,9 +124,10 @@ def eval_main(args: EvalArgs) -> dict[float, dict]:
   from myodex_warp.analysis.noise import plot_noise_sweep
   from myodex_warp.training.evaluate import evaluate
 
-  docs = evaluate(args.checkpoint, args.tasks, args.episodes, args.noise_mm, args.device, args.kind, args.label, args.json, args.targets)
+  out_dir = Path(args.json) if args.json else Path(args.checkpoint).parent / "eval"
+  docs = evaluate(args.checkpoint, args.tasks, args.episodes, args.noise_mm, args.device, args.kind, args.label, out_dir, args.targets)
   if len(docs) > 1:
-    plot_noise_sweep({next(iter(docs.values()))["label"]: list(docs.values())}, Path(args.json) / "noise.png")
+    plot_noise_sweep({next(iter(docs.values()))["label"]: list(docs.values())}, out_dir / "noise.png")
   return docs
 
 
@@ -142,6 +144,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
   "synergy": ("myodex_warp.analysis.synergy", "SynergyArgs", "main"),
   "noise": ("myodex_warp.analysis.noise", "NoiseArgs", "main"),
   "report": ("myodex_warp.analysis.report", "ReportArgs", "main"),
+  "study": ("myodex_warp.analysis.study", "StudyArgs", "main"),
   "bench": ("myodex_warp.bench.run", "BenchArgs", "main"),
   "parity": ("myodex_warp.bench.parity", "ParityArgs", "main"),
   "profile-train": ("myodex_warp.bench.train_profile", "TrainProfileArgs", "main"),

@@ -9,7 +9,8 @@
 # STOP_AT  training stops this many seconds after the script started (default 420), leaving time to evaluate;
 #        a checkpoint is written every SAVE_INTERVAL iterations (default 5), so a stop loses at most that much.
 # RUN_ROOT keeps the run directories on the machine for a later call to resume (default runs/recipes).
-# Every run's metrics.jsonl, config.json, versions.json, eval JSON and latest.pt land in OUT/results.tgz.
+# Every run's metrics.jsonl, config.json, versions.json, eval documents and latest.pt land in OUT/results.tgz;
+# `myodex study --runs DIR...` makes the study's table and curves from them.
 set -uo pipefail
 out=${1:?usage: recipe_runs.sh OUT}
 res=$out/results
@@ -35,15 +36,17 @@ for r in "${runs[@]}"; do
   tail -n 3 "$res/train_$name.log" | tee -a "$res/log.txt"
   ckpt=$root/$name/latest.pt
   [ -f "$ckpt" ] || { log "$name: no checkpoint"; continue; }
-  python -m myodex_warp eval --checkpoint "$ckpt" --device cuda --episodes "${EVAL_EPISODES:-64}" --json "$res/eval_$name" \
-    > "$res/eval_$name.log" 2>&1 &
+  # Each evaluated checkpoint keeps its document under eval/iter<N>, where `myodex study` finds every one.
+  it=$(python -c "import sys, torch; print(torch.load(sys.argv[1], map_location='cpu', weights_only=False)['infos']['iteration'])" "$ckpt")
+  python -m myodex_warp eval --checkpoint "$ckpt" --device cuda --episodes "${EVAL_EPISODES:-64}" --label "$name" \
+    --json "$root/$name/eval/iter$it" > "$res/eval_$name.log" 2>&1 &
 done
 wait
 for r in "${runs[@]}"; do
   name=${r%%:*}
   tail -n 20 "$res/eval_$name.log" | grep -v "^Module" | tee -a "$res/log.txt"
   mkdir -p "$res/runs/$name"
-  cp "$root/$name"/{metrics.jsonl,config.json,versions.json,latest.pt} "$res/runs/$name/" 2>/dev/null
+  cp -r "$root/$name"/{metrics.jsonl,config.json,versions.json,latest.pt,eval} "$res/runs/$name/" 2>/dev/null
 done
 log "done"
 tar czf "$out/results.tgz" -C "$res" .

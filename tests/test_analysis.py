@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
 import numpy as np
 import pytest
 
-from myodex_warp.analysis import noise, report, synergy
+from myodex_warp import cli
+from myodex_warp.analysis import noise, report, study, synergy
 from myodex_warp.errors import MyoDexError
+from myodex_warp.training.config import gpu_preset
 
 NA = 39
 
@@ -375,3 +378,51 @@ def test_noise_curve_rejects_different_tasks_per_level():
   del docs[2]["tasks"]["apple-lift"]
   with pytest.raises(MyoDexError, match="at 50 mm"):
     noise.noise_curve("A", docs)
+
+
+def _study_run(tmp_path, name: str, config: dict, evals: dict[str, dict], hardware: str = "NVIDIA H100 80GB HBM3"):
+  run = tmp_path / name
+  (run / "eval").mkdir(parents=True)
+  (run / "config.json").write_text(json.dumps(config))
+  (run / "versions.json").write_text(json.dumps({"torch": "2.13.0", "hardware": hardware}))
+  lines = [{"iteration": i, "samples": 98304 * i, "wall_time": 30.0 * i, "mean_success": 0.1 * i, "mean_error": 0.05 / i} for i in (1, 2, 3, 4)]
+  (run / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+  for file, doc in evals.items():
+    _write(run / "eval", file, doc)
+  return run
+
+
+def test_study_rows_name_the_flags_over_the_preset_and_the_latest_evaluation(tmp_path):
+
+
+  cfg = gpu_preset(("cup-drink1",))
+  cfg.env.reference_starts, cfg.env.actions.arm, cfg.ppo.gamma = 0.5, "residual", 0.99
+  cfg.runner.run_name, cfg.device = "rsi", "cuda"
+  config = dataclasses.asdict(cfg)
+  early = _eval("prior", "rsi", {"cup-drink1": _task(0.4)})
+  late = _eval("prior", "rsi", {"cup-drink1": _task(0.85)})
+  early["samples"], late["samples"] = 196608, 393216
+  noisy = dict(_eval("prior", "rsi", {"cup-drink1": _task(0.1)}, noise_mm=50.0), samples=393216)
+  run = _study_run(tmp_path, "rsi", config, {"a.json": late, "b.json": early, "c.json": noisy})
+  # A config from before the preset was recorded is read against the preset it is closest to.
+  old = dict(dataclasses.asdict(gpu_preset(("cup-drink1",))), preset="")
+  old_run = _study_run(tmp_path, "old", old, {}, hardware="NVIDIA H200")
+  out = tmp_path / "study"
+  assert cli.main(["study", "--runs", str(run), str(old_run), "--out", str(out)]) == 0
+  rows = json.loads(out.with_suffix(".json").read_text())
+  assert [r["run"] for r in rows] == ["rsi", "old"]
+  assert rows[0]["preset"] == "gpu"
+  assert rows[0]["flags"] == ["--env.reference-starts 0.5", "--env.actions.arm residual", "--ppo.gamma 0.99", "--device cuda"]
+  assert (rows[0]["samples"], rows[0]["minutes"], rows[0]["hardware"]) == (393216, 2.0, "NVIDIA H100 80GB HBM3")
+  assert rows[0]["eval"]["samples"] == 393216 and rows[0]["eval"]["mean"]["success"] == 0.85
+  assert (rows[1]["preset"], rows[1]["flags"], rows[1]["eval"]) == ("gpu", [], None)
+  md = out.with_suffix(".md").read_text()
+  assert "| rsi | `--preset gpu --env.reference-starts 0.5 --env.actions.arm residual --ppo.gamma 0.99 --device cuda` |" in md
+  assert "| NVIDIA H100 80GB HBM3 | 393.2k | 2.0 | 0.850 | 5.0 | 0.10 | 1/1 |" in md
+  assert "| cup-drink1 | 0.85 / 5 / 0.10 | — |" in md
+  assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_study_rejects_a_directory_without_a_config(tmp_path, capsys):
+  assert cli.main(["study", "--runs", str(tmp_path)]) == 2
+  assert f"{tmp_path}: no config.json; give run directories written by training" in capsys.readouterr().err

@@ -4,6 +4,7 @@ distillation, evaluation and atomic checkpoint writes."""
 from __future__ import annotations
 
 import json
+import os
 import math
 import subprocess
 import sys
@@ -115,6 +116,9 @@ def test_multitask_writes_run_and_resumes(prior, runs):
   assert list(run_dir.glob("events.out.tfevents.*"))
   versions = json.loads((run_dir / "versions.json").read_text())
   assert {"python", "torch", "mujoco", "mujoco_warp", "warp", "rsl_rl", "git"} <= set(versions)
+  # A CPU run names the processor it ran on, and the config the preset its flags change.
+  assert versions["hardware"].endswith(f", {os.cpu_count()} cores")
+  assert json.loads((run_dir / "config.json").read_text())["preset"] == "cpu"
   records = runner_lib.read_jsonl(run_dir / "metrics.jsonl")
   assert [r["iteration"] for r in records] == [1, 2]
   assert [r["samples"] for r in records] == [SAMPLES, 2 * SAMPLES]

@@ -193,7 +193,7 @@ def policy_tasks(evaluations: Sequence[Evaluation]) -> dict[str, dict[str, dict]
   return {policy: merge_tasks(groups[policy], f"policy {policy!r}") for policy in sorted(groups, key=_policy_order)}
 
 
-def _si(value: float) -> str:
+def si(value: float) -> str:
   """A count in the paper's style: 1880 -> 1.9k, 7700000 -> 7.7M."""
   for scale, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
     if abs(value) >= scale:
@@ -205,12 +205,12 @@ def _mean_std(values: Sequence[float], fmt) -> str:
   return f"{fmt(np.mean(values))} ± {fmt(np.std(values))}" if values else MISSING
 
 
-def _row(cells: Sequence[object]) -> str:
+def markdown_row(cells: Sequence[object]) -> str:
   return "| " + " | ".join(str(cell) for cell in cells) + " |"
 
 
-def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> list[str]:
-  return [_row(header), _row(["---"] * len(header)), *(_row(r) for r in rows)]
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> list[str]:
+  return [markdown_row(header), markdown_row(["---"] * len(header)), *(markdown_row(r) for r in rows)]
 
 
 def _stats(entries: Sequence[dict]) -> tuple[str, str, str, str]:
@@ -223,8 +223,8 @@ def _stats(entries: Sequence[dict]) -> tuple[str, str, str, str]:
   return (
     f"{len(solved)}/{len(entries)}",
     _mean_std([e["success"] for e in entries], lambda v: f"{v:.2f}"),
-    _mean_std(iterations, _si),
-    _mean_std(samples, _si),
+    _mean_std(iterations, si),
+    _mean_std(samples, si),
   )
 
 
@@ -240,7 +240,7 @@ def table1(policies: dict[str, dict[str, dict]]) -> list[str]:
     entries = [entry for policy in present for task, entry in policies[policy].items() if task in heldout]
     rows.append([name, *_stats(entries), *PAPER_TABLE1[name]])
   header = ["Based on", "Solved", "Success", "Iter. to solve", "Samples to solve"]
-  return _table(header + ["Paper solved", "Paper success", "Paper iter. to solve"], rows)
+  return markdown_table(header + ["Paper solved", "Paper success", "Paper iter. to solve"], rows)
 
 
 def table2(policies: dict[str, dict[str, dict]]) -> list[str]:
@@ -253,7 +253,7 @@ def table2(policies: dict[str, dict[str, dict]]) -> list[str]:
     entries = [policies[variant][task] for task in sorted(common)] if variant in policies else []
     solved, success = _stats(entries)[:2]
     rows.append([variant, solved, success, *PAPER_TABLE2.get(variant, (MISSING, MISSING))])
-  return _table(["Prior", "Solved", "Success", "Paper solved", "Paper success"], rows)
+  return markdown_table(["Prior", "Solved", "Success", "Paper solved", "Paper success"], rows)
 
 
 def _task_order(names: set[str]) -> list[str]:
@@ -294,7 +294,7 @@ def task_table(policies: dict[str, dict[str, dict]]) -> list[str]:
     [task, _task_set(task)] + [cell for entries in policies.values() for cell in _task_cells(entries.get(task))]
     for task in tasks
   ]
-  return _table(header, rows)
+  return markdown_table(header, rows)
 
 
 def _inputs_table(evaluations: Sequence[Evaluation], base: Path) -> list[str]:
@@ -304,8 +304,8 @@ def _inputs_table(evaluations: Sequence[Evaluation], base: Path) -> list[str]:
       e.doc["kind"],
       e.doc["label"],
       e.doc["checkpoint"],
-      _si(e.doc["iterations"]),
-      _si(e.doc["samples"]),
+      si(e.doc["iterations"]),
+      si(e.doc["samples"]),
       f"{e.doc['noise_mm']:g}",
       e.doc["targets"],
       e.doc["actions"].get("arm", "absolute"),
@@ -314,7 +314,7 @@ def _inputs_table(evaluations: Sequence[Evaluation], base: Path) -> list[str]:
     ]
     for e in evaluations
   ]
-  return _table(["File", "Kind", "Label", "Checkpoint", "Iterations", "Samples", "Noise (mm)", "Targets", "Arm actions", "Tasks", "Mean S"], rows)
+  return markdown_table(["File", "Kind", "Label", "Checkpoint", "Iterations", "Samples", "Noise (mm)", "Targets", "Arm actions", "Tasks", "Mean S"], rows)
 
 
 def _relative(path: Path, base: Path) -> str:

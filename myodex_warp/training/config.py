@@ -88,6 +88,9 @@ class TrainCfg:
   """Seeds torch and the environment (overrides `env.seed`)."""
   device: str | None = None
   """`cpu`, `cuda` or `cuda:N`; overrides `env.device` when given."""
+  preset: str = ""
+  """The preset (PRESETS) whose defaults the run started from, which `--preset` chooses; recorded so that a
+  run's settings read as changes to it (`myodex study`). Empty: none."""
 
 
 def samples_per_iteration(cfg: TrainCfg, processes: int = 1) -> int:
@@ -195,6 +198,7 @@ def paper_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
     env=EnvCfg(tasks=tuple(tasks), num_envs=32),
     ppo=PpoCfg(),
     runner=RunnerCfg(num_steps_per_env=128, max_iterations=12_500, save_interval=500),
+    preset="paper",
   )
 
 
@@ -234,6 +238,7 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
     env=EnvCfg(tasks=tuple(tasks), num_envs=4096, device="cuda", world_order="grouped", physics=physics),
     ppo=PpoCfg(learning_rate=3e-4, schedule="adaptive", num_mini_batches=4),
     runner=RunnerCfg(num_steps_per_env=24, max_samples=51_200_000, save_interval=10),
+    preset="gpu",
   )
 
 
@@ -248,6 +253,7 @@ def cpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
     env=EnvCfg(tasks=tuple(tasks), num_envs=32, device="cpu"),
     ppo=PpoCfg(learning_rate=1e-3, schedule="adaptive", num_mini_batches=4),
     runner=RunnerCfg(num_steps_per_env=32, max_samples=100_000, save_interval=25),
+    preset="cpu",
   )
 
 

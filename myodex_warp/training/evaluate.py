@@ -170,7 +170,8 @@ class EvalArgs:
   device: str = "cpu"
   kind: str = ""
   label: str = ""
-  json: str = "eval"
-  """Directory that receives one eval JSON file per noise level, and `noise.png` for several levels."""
+  json: str = ""
+  """Directory that receives one eval JSON file per noise level, and `noise.png` for several levels (default:
+  `eval/` beside the checkpoint, where `myodex report --runs` and `myodex study` find it)."""
   targets: str = ""
   """`reachable` or `myosuite` (default: the checkpoint's; another setting warns)."""

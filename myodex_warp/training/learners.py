@@ -222,7 +222,7 @@ def _check_unused(group_dir: Path, learners: list[Learner]) -> None:
 
 def _start_dirs(cfg: LearnersCfg, learners: list[Learner], cfgs: list[TrainCfg], group_dir: Path) -> None:
   """Writes the group's and every learner's config.json and versions.json."""
-  recorded = json.dumps(versions(), indent=2)
+  recorded = json.dumps(versions(cfg.env.device), indent=2)
   atomic_write_text(group_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2))
   atomic_write_text(group_dir / "versions.json", recorded)
   for learner, learner_c in zip(learners, cfgs):

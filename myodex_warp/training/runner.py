@@ -3,9 +3,10 @@
 A run directory `<log_root>/<run_name>/` holds:
 
 - `config.json`: the resolved TrainCfg (`dataclasses.asdict`);
-- `versions.json`: python, torch, mujoco, mujoco_warp, warp and rsl_rl versions and the git revision (`dirty`
-  when the work tree has changes; "unknown" outside git) of the process that started the run, and under
-  `resumes` those of each process that resumed it, with the `iteration` it resumed at;
+- `versions.json`: python, torch, mujoco, mujoco_warp, warp and rsl_rl versions, the git revision (`dirty`
+  when the work tree has changes; "unknown" outside git) and the `hardware` (the GPU's name, or the CPU's model
+  and cores) of the process that started the run, and under `resumes` those of each process that resumed it,
+  with the `iteration` it resumed at;
 - TensorBoard event files, with the physics' buffer counts of `buffers` below (`Physics/ncon_max`,
   `Physics/nefc_max`, `Physics/ncollision_max`, and `Physics/<group>/nefc_max` and so on for worlds stepped in
   groups);
@@ -125,9 +126,25 @@ def read_jsonl(path: str | Path) -> list[dict]:
   return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def versions() -> dict[str, str]:
-  """Versions of the stack and the git revision of this checkout."""
+def hardware(device: str) -> str:
+  """What a process computing on `device` runs on: the GPU's name for a CUDA device (every GPU figure names
+  its card), else the CPU's model and its number of cores."""
+  if device.startswith("cuda") and torch.cuda.is_available():
+    return torch.cuda.get_device_name(torch.device(device))
+  model = platform.processor() or platform.machine()
+  try:
+    names = [line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("model name")]
+    model = names[0] if names else model
+  except OSError:
+    pass
+  return f"{model}, {os.cpu_count()} cores"
+
+
+def versions(device: str | None = None) -> dict[str, str]:
+  """Versions of the stack and the git revision of this checkout; with `device`, also the `hardware` it runs on."""
   out = {"python": platform.python_version()}
+  if device is not None:
+    out["hardware"] = hardware(device)
   for name, dist in _PACKAGES.items():
     try:
       out[name] = metadata.version(dist)
@@ -280,11 +297,11 @@ def _resumed_cfg(cfg: TrainCfg, run_dir: Path) -> TrainCfg:
   return cfg_lib.resolved(saved)
 
 
-def _record_resume(run_dir: Path, iteration: int) -> None:
+def _record_resume(run_dir: Path, iteration: int, device: str) -> None:
   # A resumed process may run other code or packages than the one that started the run; each one is kept.
   path = run_dir / "versions.json"
   recorded = json.loads(path.read_text()) if path.is_file() else {}
-  recorded.setdefault("resumes", []).append({"iteration": iteration, **versions()})
+  recorded.setdefault("resumes", []).append({"iteration": iteration, **versions(device)})
   atomic_write_text(path, json.dumps(recorded, indent=2))
 
 
@@ -464,7 +481,7 @@ def _open_run(cfg: TrainCfg) -> tuple[TrainCfg, Path, Path | None, IO[str]]:
   run_dir = _new_run_dir(cfg)
   lock = _claim(run_dir)
   atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2))
-  atomic_write_text(run_dir / "versions.json", json.dumps(versions(), indent=2))
+  atomic_write_text(run_dir / "versions.json", json.dumps(versions(cfg.env.device), indent=2))
   return cfg, run_dir, None, lock
 
 
@@ -534,7 +551,7 @@ def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None 
     progress = Progress(**{k: data["infos"][k] for k in ("iteration", "samples", "wall_time")})
     if processes.main:
       _truncate_metrics(run_dir / METRICS, progress.iteration)
-      _record_resume(run_dir, progress.iteration)
+      _record_resume(run_dir, progress.iteration, cfg.env.device)
       print(f"resuming {run_dir} at iteration {progress.iteration}, {progress.samples} samples")
   elif prior is not None:
     prior(runner, env)

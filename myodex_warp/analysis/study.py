@@ -1,0 +1,232 @@
+"""`myodex study`: a recipe study's table and curves from its run directories.
+
+One row per run: its settings as flags over the preset it started from, the card it trained on, the samples and
+minutes of training, and S, E, O and the solved tasks of its latest evaluated checkpoint (`myodex eval`, never
+training's logs); a second table gives each task's S/E/O per run. The curves put S and E against samples and
+against minutes of training: lines are training's stochastic episodes from the pre-grasp (`metrics.jsonl`),
+markers the deterministic evaluations of the run's checkpoints, each at the samples it was trained on.
+
+    myodex study --runs runs/recipes/base runs/recipes/rsi --out docs/bench/recipes
+
+writes `<out>.md`, `<out>.json` and `<out>.png`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from matplotlib.figure import Figure
+
+from myodex_warp.analysis.report import MISSING, find_run_files, load_eval, markdown_table, si
+from myodex_warp.errors import MyoDexError
+from myodex_warp.figures import save_figure
+from myodex_warp.files import atomic_write_text
+from myodex_warp.training import config as cfg_lib
+from myodex_warp.training.runner import METRICS, read_jsonl
+
+# Fields that name the run or where it is written, not how it learns, and the environment's copies of the
+# top-level device and seed (`config.resolved`), whose own flags are listed instead.
+_BOOKKEEPING = {
+  "resume", "preset", "kind", "runner.run_name", "runner.log_root", "runner.save_interval", "runner.logger",
+  "env.cache_dir", "env.device", "env.seed",
+}
+
+
+def _flat(tree: dict, prefix: str = "") -> dict[str, object]:
+  out: dict[str, object] = {}
+  for key, value in tree.items():
+    if isinstance(value, dict):
+      out.update(_flat(value, f"{prefix}{key}."))
+    else:
+      out[prefix + key] = tuple(value) if isinstance(value, list) else value
+  return out
+
+
+def _flag_value(value: object) -> str:
+  if isinstance(value, (tuple, list)):
+    return " ".join(str(v) for v in value)
+  return str(value)
+
+
+def recipe_flags(config: dict) -> tuple[str, list[str]]:
+  """The preset a run's config.json started from and its settings that differ from it, as command-line flags.
+
+  A config without a recorded preset is read against the preset it differs least from.
+  """
+  flat = _flat(config)
+  tasks = tuple(config["env"]["tasks"])
+  presets = {name: _flat(dataclasses.asdict(factory(tasks))) for name, factory in cfg_lib.PRESETS.items()}
+
+  def changes(name: str) -> list[str]:
+    base = presets[name]
+    keys = [k for k in flat if k not in _BOOKKEEPING and k in base and base[k] != flat[k]]
+    return [f"--{k.replace('_', '-')} {_flag_value(flat[k])}" for k in keys]
+
+  name = config.get("preset") or min(presets, key=lambda n: len(changes(n)))
+  if name not in presets:
+    raise MyoDexError(f"config records preset {name!r}; known: {', '.join(presets)}")
+  return name, changes(name)
+
+
+@dataclass
+class StudyRun:
+  """One run of the study: where it is, how it trained, and its evaluations ordered by samples."""
+
+  path: Path
+  config: dict
+  versions: dict
+  metrics: list[dict]
+  evals: list[dict]
+
+  @property
+  def name(self) -> str:
+    return self.path.name
+
+  @property
+  def hardware(self) -> str:
+    return self.versions.get("hardware", MISSING)
+
+  @property
+  def samples(self) -> int:
+    return int(self.metrics[-1]["samples"]) if self.metrics else 0
+
+  @property
+  def minutes(self) -> float:
+    return float(self.metrics[-1]["wall_time"]) / 60.0 if self.metrics else 0.0
+
+  def minutes_at(self, samples: int) -> float:
+    """Minutes of training when the run had done `samples` (its first metrics line at or past them)."""
+    for record in self.metrics:
+      if record["samples"] >= samples:
+        return float(record["wall_time"]) / 60.0
+    return self.minutes
+
+
+def load_run(path: str | Path) -> StudyRun:
+  """Reads a run directory: config.json, versions.json, metrics.jsonl and every eval document under it."""
+  path = Path(path)
+  config_path = path / "config.json"
+  if not config_path.is_file():
+    raise MyoDexError(f"{path}: no config.json; give run directories written by training")
+  versions_path = path / "versions.json"
+  versions = json.loads(versions_path.read_text()) if versions_path.is_file() else {}
+  eval_paths, _ = find_run_files([path])
+  docs = [load_eval(p) for p in eval_paths]
+  evals = sorted((d for d in docs if d["noise_mm"] == 0.0), key=lambda d: d["samples"])
+  return StudyRun(path, json.loads(config_path.read_text()), versions, read_jsonl(path / METRICS), evals)
+
+
+def _mean_cells(doc: dict | None) -> list[str]:
+  if doc is None:
+    return [MISSING] * 4
+  mean = doc["mean"]
+  return [f"{mean['success']:.3f}", f"{1000 * mean['error']:.1f}", f"{mean['orientation']:.2f}", f"{mean['solved']}/{mean['num_tasks']}"]
+
+
+def summary(runs: Sequence[StudyRun]) -> list[dict]:
+  """The study's rows: run, preset, flags, hardware, samples, minutes and its latest evaluation's means."""
+  rows = []
+  for run in runs:
+    preset, flags = recipe_flags(run.config)
+    last = run.evals[-1] if run.evals else None
+    rows.append(
+      {
+        "run": run.name,
+        "preset": preset,
+        "flags": flags,
+        "hardware": run.hardware,
+        "samples": run.samples,
+        "minutes": round(run.minutes, 2),
+        "eval": None
+        if last is None
+        else {"checkpoint": last["checkpoint"], "samples": last["samples"], "episodes": last["episodes"], "mean": last["mean"], "tasks": last["tasks"]},
+      }
+    )
+  return rows
+
+
+def markdown(rows: Sequence[dict], figure: str | None) -> str:
+  """The study's Markdown: the runs' table, the per-task table and the curves."""
+  lines = [
+    "Every S, E (mm), O (rad) and solved count is `myodex eval` of the run's latest evaluated checkpoint",
+    "(deterministic actions from the pre-grasp); samples and minutes are those of training.",
+    "",
+  ]
+  runs_table = []
+  for row in rows:
+    flags = " ".join(row["flags"]) or "(the preset)"
+    runs_table.append(
+      [row["run"], f"`--preset {row['preset']} {flags}`", row["hardware"], si(row["samples"]), f"{row['minutes']:.1f}", *_mean_cells(row["eval"])]
+    )
+  lines += markdown_table(["run", "settings", "card", "samples", "minutes", "S", "E", "O", "solved"], runs_table)
+  tasks = sorted({task for row in rows if row["eval"] for task in row["eval"]["tasks"]})
+  if tasks:
+    lines += ["", "Per task, S / E (mm) / O (rad):", ""]
+    task_rows = []
+    for task in tasks:
+      cells = [task]
+      for row in rows:
+        entry = row["eval"]["tasks"].get(task) if row["eval"] else None
+        cells.append(MISSING if entry is None else f"{entry['success']:.2f} / {1000 * entry['error']:.0f} / {entry['orientation']:.2f}")
+      task_rows.append(cells)
+    lines += markdown_table(["task", *(row["run"] for row in rows)], task_rows)
+  if figure:
+    lines += ["", f"![S and E against samples and minutes]({figure})"]
+  return "\n".join(lines) + "\n"
+
+
+def plot(runs: Sequence[StudyRun], path: Path) -> Path:
+  """S and E against samples and against minutes of training, one colour a run (lines: training, markers: eval)."""
+  fig = Figure(figsize=(11, 7.5))
+  axes = fig.subplots(2, 2)
+  for index, run in enumerate(runs):
+    color = f"C{index % 10}"
+    records = [r for r in run.metrics if r.get("mean_success") is not None]
+    samples = [r["samples"] for r in records]
+    minutes = [r["wall_time"] / 60.0 for r in records]
+    for row, key, scale in ((0, "mean_success", 1.0), (1, "mean_error", 1000.0)):
+      values = [scale * r[key] for r in records]
+      axes[row, 0].plot(samples, values, color=color, alpha=0.6, label=f"{run.name} (training)")
+      axes[row, 1].plot(minutes, values, color=color, alpha=0.6)
+      evaluated = [(d["samples"], scale * d["mean"]["success" if row == 0 else "error"]) for d in run.evals]
+      if evaluated:
+        xs, ys = zip(*evaluated)
+        axes[row, 0].plot(xs, ys, "o", color=color, label=f"{run.name} (eval)")
+        axes[row, 1].plot([run.minutes_at(x) for x in xs], ys, "o", color=color)
+  for row, label in ((0, "success S"), (1, "position error E (mm)")):
+    axes[row, 0].set_ylabel(label)
+  for col, label in ((0, "samples"), (1, "minutes of training")):
+    axes[1, col].set_xlabel(label)
+  axes[0, 0].legend(fontsize=7)
+  for ax in axes.flat:
+    ax.grid(alpha=0.3)
+  fig.tight_layout()
+  return save_figure(fig, path)
+
+
+@dataclass
+class StudyArgs:
+  """A recipe study's table and curves from its run directories."""
+
+  runs: tuple[Path, ...]
+  """Run directories (config.json, versions.json, metrics.jsonl, eval documents anywhere under them)."""
+  out: Path = Path("runs/study")
+  """Writes `<out>.md`, `<out>.json` and `<out>.png`."""
+
+
+def main(args: StudyArgs) -> Path:
+  if not args.runs:
+    raise MyoDexError("no run directories given; pass --runs DIR [DIR ...]")
+  runs = [load_run(path) for path in args.runs]
+  out = Path(args.out)
+  figure = plot(runs, out.with_suffix(".png"))
+  rows = summary(runs)
+  atomic_write_text(out.with_suffix(".json"), json.dumps(rows, indent=2))
+  md = out.with_suffix(".md")
+  atomic_write_text(md, markdown(rows, figure.name))
+  print(md.read_text())
+  return md
