@@ -1,7 +1,7 @@
 """The `myodex` command line (also `python -m myodex_warp`).
 
   myodex assets fetch [--cache-dir D]          download, verify and extract the MyoSuite data archive
-  myodex tasks [--split S] [--json]            list the MyoDM tasks
+  myodex tasks [--split S] [--json]            list the tasks (MyoDM's; --family adroit or --split adroit_unseen: the Adroit's)
   myodex info TASK [--json]                    dimensions of a task's model
   myodex rollout --task T ... --out F.npz      run a policy, record reward terms, qpos, errors, dones
   myodex export-usd --task T ... --out F.usd   a rollout as a USD stage
@@ -59,10 +59,13 @@ def assets_main(args: AssetsArgs) -> None:
 
 @dataclass
 class TasksArgs:
-  """List the MyoDM track tasks, one record per task."""
+  """List the tasks of a family or a split, one record per task."""
 
   split: str | None = None
-  """Only the tasks of this split (pretrain14, heldout43, paper57, all90)."""
+  """Only the tasks of this split (pretrain14, heldout43, paper57, all90; adroit_pretrain14, adroit_unseen,
+  adroit43)."""
+  family: str = "myodm"
+  """Without --split, every task of this family: myodm (MyoSuite's 90 track tasks) or adroit (TCDM's 43)."""
   json: bool = False
   """Print JSON records instead of a table."""
   frames: bool = True
@@ -71,16 +74,15 @@ class TasksArgs:
 
 
 def tasks_main(args: TasksArgs) -> None:
-  from myodex_warp.sim.scene import reference_path
+  from myodex_warp.sim.scene import reference_frames
   from myodex_warp.tasks import registry
-  from myodex_warp.tasks.reference import load_reference
 
-  tasks = registry.split(args.split) if args.split else registry.all_tasks()
+  tasks = registry.split(args.split) if args.split else registry.all_tasks(args.family)
   records = []
   for t in tasks:
     record = {"id": t.id, "name": t.name, "object": t.object, "reference": t.reference, "splits": list(registry.splits_of(t))}
     if args.frames:
-      record["frames"] = load_reference(reference_path(t, args.cache_dir)).nframe
+      record["frames"] = reference_frames(t, args.cache_dir)
     if t.note:
       record["note"] = t.note
     records.append(record)
