@@ -1,4 +1,4 @@
-"""A mixed-task model: one MuJoCo Warp model whose worlds each hold a different MyoDM object.
+"""A mixed-task model: one MuJoCo Warp model whose worlds each hold a different object of one task family.
 
 Small batches waste the GPU (SPEC §6), so a multi-task batch is one model, not a model per object. MuJoCo Warp
 supports per-world meshes: `geom_dataid` and the inertia fields carry a leading world dimension, and a mesh geom
@@ -13,6 +13,11 @@ is recomputed, and `set_const` is not needed.
 Every object keeps geoms of its own rather than sharing padded slots: MuJoCo builds the convex hulls that
 collision needs only for meshes that a colliding geom uses, so a mesh reachable only through a per-world
 `geom_dataid` would have none.
+
+The scenes come from the family's builder (`scene.BUILDERS`): MyoDM's MyoHand scenes or TCDM's Adroit scenes.
+Their objects must share the scene's layout (the same joints, actuators and bodies), which every object task
+of a family does; Adroit's door-open and hammer-strike, whose targets are parts of articulated models, each
+take a batch of their own.
 """
 
 from __future__ import annotations
@@ -26,7 +31,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from myodex_warp.errors import MyoDexError
 from myodex_warp.sim import scene as scene_lib
+from myodex_warp.sim.robots import get_robot
 from myodex_warp.tasks import registry
 
 OBJECT_BODY = "object"
@@ -72,6 +79,8 @@ class MixedModel:
     world_object: (nworld,) index into `objects` of the object each world holds.
     fields: per-world values (nworld, ...) of the batched MuJoCo Warp fields (two copies of the one row of a
       `world_subset` of one world).
+    bias_dofs: the degrees of freedom (the first ones) whose bias force the physics cancels at the start of
+      every control step, `qfrc_applied = qfrc_bias` (the robot's `bias_compensation`; 0 for none).
   """
 
   model: mujoco.MjModel
@@ -80,6 +89,7 @@ class MixedModel:
   object_geoms: tuple[np.ndarray, ...]
   world_object: np.ndarray
   fields: dict[str, np.ndarray]
+  bias_dofs: int = 0
 
   @property
   def nworld(self) -> int:
@@ -94,17 +104,23 @@ def _object_meshes(spec: mujoco.MjSpec, obj: str) -> list[mujoco.MjsMesh]:
   return [m for m in spec.meshes if f"object_sim/{obj}/" in m.file.replace(os.sep, "/")]
 
 
-def build_spec(objects: tuple[str, ...], cache: str | os.PathLike | None = None) -> mujoco.MjSpec:
-  """The mixed scene's MjSpec: objects[0]'s scene whose object body holds every object's geoms."""
-  specs = {o: mujoco.MjSpec.from_file(str(scene_lib.scene_path(o, cache))) for o in objects}
+def _mesh_name(obj: str, name: str) -> str:
+  """A mesh's name in the mixed model: `<object>/<mesh>`, unless its scene prefixed it with the object already."""
+  return name if name.startswith(f"{obj}/") else f"{obj}/{name}"
+
+
+def build_spec(objects: tuple[str, ...], cache: str | os.PathLike | None = None, family: str = "myodm") -> mujoco.MjSpec:
+  """The mixed scene's MjSpec: objects[0]'s scene (of `family`) whose object body holds every object's geoms."""
+  builder = scene_lib.BUILDERS[family]
+  specs = {o: builder.spec(o, cache) for o in objects}
   base_obj = objects[0]
   spec = specs[base_obj]
-  mesh_dir = scene_lib.hand_dir(cache)
-  body = spec.body(base_obj)
+  mesh_dir = builder.directory(cache)
+  body = spec.body(builder.object_body(base_obj))
   # Mesh names repeat between objects (every object has "contact0"), so each object's meshes are renamed
   # "<object>/<mesh>"; added meshes get absolute paths, which MuJoCo does not prefix with meshdir.
   for mesh in _object_meshes(spec, base_obj):
-    old, mesh.name = mesh.name, f"{base_obj}/{mesh.name}"
+    old, mesh.name = mesh.name, _mesh_name(base_obj, mesh.name)
     for geom in body.geoms:
       if geom.meshname == old:
         geom.meshname = mesh.name
@@ -112,21 +128,34 @@ def build_spec(objects: tuple[str, ...], cache: str | os.PathLike | None = None)
     other = specs[obj]
     for mesh in _object_meshes(other, obj):
       added = spec.add_mesh()
-      added.name = f"{obj}/{mesh.name}"
+      added.name = _mesh_name(obj, mesh.name)
       added.file = str((mesh_dir / other.meshdir / mesh.file).resolve())
       added.scale = mesh.scale
-    for geom in other.body(obj).geoms:
+    for geom in other.body(builder.object_body(obj)).geoms:
       added = body.add_geom()
       for attr in _GEOM_ATTRS:
         setattr(added, attr, getattr(geom, attr))
       added.name = geom.name
-      added.meshname = f"{obj}/{geom.meshname}"
+      added.meshname = _mesh_name(obj, geom.meshname)
   body.name = OBJECT_BODY
   return spec
 
 
-def build_mixed(objects: tuple[str, ...], world_object: np.ndarray, cache: str | os.PathLike | None = None) -> MixedModel:
-  """Builds the mixed model for `objects`, world w holding objects[world_object[w]]."""
+def _check_layout(objects: tuple[str, ...], singles: tuple[mujoco.MjModel, ...]) -> None:
+  """Raises MyoDexError unless every object's scene has the first one's joints, actuators and bodies."""
+  def layout(m: mujoco.MjModel) -> tuple[int, ...]:
+    return (m.nq, m.nv, m.nu, m.na, m.nbody)
+
+  other = [o for o, m in zip(objects, singles) if layout(m) != layout(singles[0])]
+  if other:
+    shown = ", ".join(f"{o} (nq {m.nq}, nbody {m.nbody})" for o, m in zip(objects, singles) if o == objects[0] or o in other)
+    raise MyoDexError(f"the objects' scenes differ in layout ({shown}); a batch mixes tasks whose scenes share one, so run these tasks in batches of their own")
+
+
+def build_mixed(
+  objects: tuple[str, ...], world_object: np.ndarray, cache: str | os.PathLike | None = None, family: str = "myodm"
+) -> MixedModel:
+  """Builds the mixed model for `objects` of `family`'s scenes, world w holding objects[world_object[w]]."""
   objects = tuple(objects)
   world_object = np.asarray(world_object, dtype=np.int64)
   if world_object.ndim != 1 or world_object.size == 0 or world_object.min() < 0 or world_object.max() >= len(objects):
@@ -135,11 +164,13 @@ def build_mixed(objects: tuple[str, ...], world_object: np.ndarray, cache: str |
     # MuJoCo Warp drops absent meshes only when geom_dataid has more than one row, so one world is built
     # from its own object alone.
     objects, world_object = (objects[world_object[0]],), np.zeros(1, dtype=np.int64)
-  mjm = build_spec(objects, cache).compile()
-  mjm.geom_rgba[mjm.geom("body").id, 3] = 0.0
-  singles = tuple(scene_lib.compile_scene(o, cache) for o in objects)
+  builder = scene_lib.BUILDERS[family]
+  singles = tuple(builder.compile(o, cache) for o in objects)
+  _check_layout(objects, singles)
+  mjm = build_spec(objects, cache, family).compile()
+  builder.finish(mjm)
   object_geoms = tuple(
-    np.array([mjm.geom(single.geom(int(g)).name).id for g in scene_lib.object_geoms(single, single.body(o).id)])
+    np.array([mjm.geom(single.geom(int(g)).name).id for g in scene_lib.object_geoms(single, single.body(builder.object_body(o)).id)])
     for o, single in zip(objects, singles)
   )
   all_object_geoms = scene_lib.object_geoms(mjm, mjm.body(OBJECT_BODY).id)
@@ -151,14 +182,19 @@ def build_mixed(objects: tuple[str, ...], world_object: np.ndarray, cache: str |
     values = np.stack([np.asarray(getattr(single, field)) for single in singles])
     if np.any(values != values[:1]):
       fields[field] = values[world_object]
-  return MixedModel(model=mjm, objects=objects, singles=singles, object_geoms=object_geoms, world_object=world_object, fields=fields)
+  robot = get_robot(registry.all_tasks(family)[0].robot)
+  bias_dofs = robot.nrobot if robot.bias_compensation else 0
+  return MixedModel(
+    model=mjm, objects=objects, singles=singles, object_geoms=object_geoms, world_object=world_object, fields=fields, bias_dofs=bias_dofs
+  )
 
 
 def build_for_worlds(scenes: Sequence[scene_lib.TaskScene], world_task: np.ndarray, cache: str | os.PathLike | None = None) -> MixedModel:
-  """The mixed model of a batch whose world w holds the task of `scenes[world_task[w]]`."""
+  """The mixed model of a batch whose world w holds the task of `scenes[world_task[w]]` (tasks of one family)."""
+  family = registry.family_of(s.task for s in scenes)
   objects = registry.objects(s.task for s in scenes)
   world_object = np.array([objects.index(scenes[t].task.object) for t in world_task])
-  return build_mixed(objects, world_object, cache)
+  return build_mixed(objects, world_object, cache, family)
 
 
 def set_options(model: mujoco.MjModel, ccd_iterations: int | None = None, multiccd: bool = True) -> None:

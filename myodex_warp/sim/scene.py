@@ -1,9 +1,14 @@
-"""MyoDM scenes: one task's MjModel, its reference and its pre-grasp state.
+"""Task scenes: one task's MjModel, its reference and its start state, for each task family.
 
-The scene is the project's template `assets/scene.xml`, rendered for one object into the asset cache beside
-MyoSuite's `myohand_tabletop.xml` (whose include and mesh paths are relative to it) and compiled with MuJoCo.
-The result is identical to the model MyoSuite 2.12.2's `TrackEnv` builds (SPEC §2): nq = nv = 35, nu = 45,
-na = 39, 39 tendons, 315 wraps.
+`load_task` builds the scene of any task with its family's builder (`BUILDERS`):
+
+- MyoDM (robot `myohand`): the project's template `assets/scene.xml`, rendered for one object into the asset
+  cache beside MyoSuite's `myohand_tabletop.xml` (whose include and mesh paths are relative to it) and compiled
+  with MuJoCo. The result is identical to the model MyoSuite 2.12.2's `TrackEnv` builds (SPEC §2): nq = nv = 35,
+  nu = 45, na = 39, 39 tendons, 315 wraps. It starts at the reference's pre-grasp, at rest.
+- Adroit (robot `adroit`): TCDM's table, Adroit and object (`sim/adroit.py`), nq = nv = 36 and nu = 30 for the
+  object tasks; the reference is TCDM's trajectory (`tasks/tcdm.py`) and an episode starts at one of its `s_0`
+  states, `motion_planned` (PGDM's) by default, with its velocities.
 """
 
 from __future__ import annotations
@@ -11,7 +16,8 @@ from __future__ import annotations
 import copy
 import functools
 import os
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
@@ -19,16 +25,15 @@ import numpy as np
 
 from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.files import atomic_write_text
-from myodex_warp.sim import assets
+from myodex_warp.sim import adroit, assets
+from myodex_warp.sim.robots import Robot, get_robot
 from myodex_warp.tasks import registry
 from myodex_warp.tasks.reference import NROBOT, Reference, load_reference, pregrasp_qpos, reference_qpos
+from myodex_warp.tasks.tcdm import Trajectory, load_trajectory
 
 SCENE_TEMPLATE = assets.PROJECT_ROOT / "assets" / "scene.xml"
-NARM = 6
-"""The arm mount's joints and position actuators come first: qpos[:6], ctrl[:6]."""
 LIFT_THRESHOLD = 0.02
 """The lift bonus needs object and target 2 cm above the object's resting COM height (MyoSuite's value)."""
-WRIST_BODY = "lunate"
 TARGETS = ("reachable", "myosuite")
 """What the object's target pose is (SPEC §3). The task terms compare the object's inertial frame (its COM
 `xipos` and the orientation of `ximat`) with the target. `reachable`: the inertial frame's pose when a reference
@@ -36,6 +41,13 @@ frame is written into the object's joints, which a perfect replay of the referen
 MyoSuite 2.12.2's literal comparison with the frame's joint-space pose, which that replay misses by 12-55 mm in
 position and, on 88 of the 90 tasks, by 0.4-3.1 rad in orientation (the inertial frame's rotation from the body
 frame)."""
+TCDM_TARGETS = ("tcdm",)
+"""The Adroit tasks' target pose: TCDM's own, the COM position of the trajectory and its orientation of the
+object's body frame. TCDM compares them with `xipos` and `xquat`; the task terms read the inertial frame, so
+the orientation is turned by the body's `body_iquat` (target ⊗ iquat), which leaves every angle between object
+and target as TCDM measures it."""
+FAMILY_TARGETS = {"myodm": TARGETS, "adroit": TCDM_TARGETS}
+"""The target settings each task family accepts; the first is its default."""
 
 
 def hand_dir(cache: str | os.PathLike | None = None) -> Path:
@@ -66,8 +78,7 @@ def scene_path(obj: str, cache: str | os.PathLike | None = None) -> Path:
 @functools.cache
 def _compile(obj: str, cache: str | None) -> mujoco.MjModel:
   model = mujoco.MjModel.from_xml_path(str(scene_path(obj, cache)))
-  # MyoSuite's TrackEnv hides the skin of the hand ("body" geom); do the same so the models agree.
-  model.geom_rgba[model.geom("body").id, 3] = 0.0
+  _hide_skin(model)
   return model
 
 
@@ -78,31 +89,53 @@ def compile_scene(obj: str, cache: str | os.PathLike | None = None) -> mujoco.Mj
 
 @dataclass
 class TaskScene:
-  """A task ready to simulate: its model, reference, pre-grasp state and the ids the task terms read."""
+  """A task ready to simulate: its model, reference, start state and the ids the task terms read."""
 
   task: registry.TaskSpec
   model: mujoco.MjModel
-  reference: Reference
+  reference: Reference | Trajectory
+  """MyoDM's reference, or TCDM's trajectory; both give `object` (nframe, 7), `robot` (nframe, nref) and `nframe`."""
   qpos_init: np.ndarray
-  """Pre-grasp qpos (nq,)."""
+  """Start qpos (nq,): the pre-grasp."""
   object_body: int
   wrist_body: int
+  """The robot's palm body (`Robot.palm_body`): MyoHand's lunate, Adroit's palm."""
   lift_z: float
-  """Object COM height at qpos0 plus LIFT_THRESHOLD."""
-  reference_qpos: np.ndarray
-  """(nframe, nq) qpos of each reference frame: the hand at its target, the object's joints at its target pose."""
-  reachable_pose: np.ndarray
+  """The lift-bonus height: the object's COM height plus LIFT_THRESHOLD, at qpos0 (MyoDM) or at the start state
+  (TCDM)."""
+  reference_qpos: np.ndarray | None
+  """(nframe, nq) qpos of each reference frame: the hand at its target, the object's joints at its target pose;
+  None where the reference holds no hand posture (TCDM)."""
+  reachable_pose: np.ndarray | None
   """(nframe, 7) the object's inertial-frame pose, COM (xipos) and quaternion of ximat (w >= 0), with each
-  reference frame's hand and object pose in the joints."""
+  reference frame's hand and object pose in the joints; None without a hand posture."""
+  robot: Robot = field(default_factory=lambda: get_robot("myohand"))
+  qvel_init: np.ndarray | None = None
+  """Start qvel (nv,); None is at rest."""
+  episode_length: int | None = None
+  """The task's own episode length in control steps (TCDM: L − 1); None: MyoDM's tasks take the config's."""
+  success_frames: int | None = None
+  """The frames TCDM's `obj_success` averages over (F − 1), the object's last position held after the episode
+  stops; None: the paper's S, the episode's steps with the missing ones failures."""
+  tcdm_targets: np.ndarray | None = None
+  """(nframe, 7) TCDM's targets in the inertial frame (TCDM_TARGETS); None for MyoDM."""
+
+  def __post_init__(self):
+    if self.qvel_init is None:
+      self.qvel_init = np.zeros(self.model.nv)
 
   @property
   def name(self) -> str:
     return self.task.name
 
   def object_targets(self, targets: str) -> np.ndarray:
-    """(nframe, 7) the target object position and quaternion of each reference frame under `targets` (TARGETS)."""
-    if targets not in TARGETS:
-      raise unknown_value("targets", targets, TARGETS)
+    """(nframe, 7) the target object position and quaternion of each reference frame under `targets` (one of
+    the family's FAMILY_TARGETS)."""
+    accepted = FAMILY_TARGETS[self.task.family]
+    if targets not in accepted:
+      raise unknown_value("targets", targets, accepted)
+    if targets == "tcdm":
+      return self.tcdm_targets
     return self.reference.object if targets == "myosuite" else self.reachable_pose
 
 
@@ -120,9 +153,8 @@ def inertial_poses(model: mujoco.MjModel, body: int, qpos: np.ndarray) -> np.nda
   return out
 
 
-def load_task(name: str | registry.TaskSpec, cache: str | os.PathLike | None = None) -> TaskScene:
-  """Compiles the scene of a task (paper name or MyoSuite id) and loads its reference."""
-  task = name if isinstance(name, registry.TaskSpec) else registry.get_task(name)
+def _load_myodm(task: registry.TaskSpec, cache: str | os.PathLike | None, start: str) -> TaskScene:
+  """A MyoDM task at its reference's pre-grasp (it has one, whatever `start` says)."""
   model = compile_scene(task.object, cache)
   reference = load_reference(reference_path(task, cache))
   object_body = model.body(task.object).id
@@ -138,11 +170,105 @@ def load_task(name: str | registry.TaskSpec, cache: str | os.PathLike | None = N
     reference=reference,
     qpos_init=pregrasp_qpos(reference, model.qpos0),
     object_body=object_body,
-    wrist_body=model.body(WRIST_BODY).id,
+    wrist_body=model.body(get_robot(task.robot).palm_body).id,
     lift_z=lift_z,
     reference_qpos=frames_qpos,
     reachable_pose=inertial_poses(model, object_body, frames_qpos),
   )
+
+
+def _load_adroit(task: registry.TaskSpec, cache: str | os.PathLike | None, start: str) -> TaskScene:
+  """An Adroit task at TCDM's start state `start` (`tasks.tcdm.START_KEYS`)."""
+  model = adroit.compile_scene(task.object, cache)
+  trajectory = load_trajectory(adroit.trajectory_path(task.reference))
+  qpos, qvel = trajectory.start(start)
+  if qpos.shape != (model.nq,) or qvel.shape != (model.nv,):
+    raise MyoDexError(f"{task.name}: the start state {start!r} has {qpos.shape[0]} positions and {qvel.shape[0]} velocities; the scene has nq {model.nq}, nv {model.nv}")
+  robot = get_robot(task.robot)
+  object_body = model.body(adroit.target_body(task.object)).id
+  # TCDM reads the lift height after its reset, which leaves the kinematics of the start state.
+  start_pose = inertial_poses(model, object_body, qpos[None])[0]
+  targets = trajectory.object.copy()
+  rotation = np.empty((len(targets), 4))
+  for k, quat in enumerate(targets[:, 3:]):
+    mujoco.mju_mulQuat(rotation[k], quat, model.body_iquat[object_body])
+  targets[:, 3:] = rotation
+  return TaskScene(
+    task=task,
+    model=model,
+    reference=trajectory,
+    qpos_init=qpos,
+    qvel_init=qvel,
+    object_body=object_body,
+    wrist_body=model.body(robot.palm_body).id,
+    lift_z=float(start_pose[2]) + LIFT_THRESHOLD,
+    reference_qpos=None,
+    reachable_pose=None,
+    robot=robot,
+    episode_length=trajectory.length - 1,
+    success_frames=trajectory.nframe - 1,
+    tcdm_targets=targets,
+  )
+
+
+@dataclass(frozen=True)
+class SceneBuilder:
+  """How a task family's scenes are built: what the task loader and the mixed model (`sim/mixed.py`) call."""
+
+  load: Callable[[registry.TaskSpec, str | os.PathLike | None, str], TaskScene]
+  """The task's scene at a start state (task, cache, start)."""
+  spec: Callable[[str, str | os.PathLike | None], mujoco.MjSpec]
+  """The uncompiled scene of an object (object, cache)."""
+  compile: Callable[[str, str | os.PathLike | None], mujoco.MjModel]
+  """A fresh copy of the compiled scene of an object (object, cache)."""
+  object_body: Callable[[str], str]
+  """The name of the body the targets of an object's tasks describe."""
+  directory: Callable[[str | os.PathLike | None], Path]
+  """The directory the spec's relative mesh files resolve against (cache)."""
+  finish: Callable[[mujoco.MjModel], None]
+  """What a compiled spec needs to equal the family's compiled scenes."""
+  frames: Callable[[registry.TaskSpec, str | os.PathLike | None], int]
+  """The number of frames of a task's reference (task, cache), without building its scene."""
+
+
+def _hide_skin(model: mujoco.MjModel) -> None:
+  # MyoSuite's TrackEnv hides the skin of the hand ("body" geom); do the same so the models agree.
+  model.geom_rgba[model.geom("body").id, 3] = 0.0
+
+
+BUILDERS = {
+  "myodm": SceneBuilder(
+    load=_load_myodm,
+    spec=lambda obj, cache: mujoco.MjSpec.from_file(str(scene_path(obj, cache))),
+    compile=compile_scene,
+    object_body=lambda obj: obj,
+    directory=hand_dir,
+    finish=_hide_skin,
+    frames=lambda task, cache: load_reference(reference_path(task, cache)).nframe,
+  ),
+  "adroit": SceneBuilder(
+    load=_load_adroit,
+    spec=adroit.scene_spec,
+    compile=adroit.compile_scene,
+    object_body=adroit.target_body,
+    directory=lambda cache: adroit.ASSETS_DIR,
+    finish=lambda model: None,
+    frames=lambda task, cache: load_trajectory(adroit.trajectory_path(task.reference)).nframe,
+  ),
+}
+
+
+def load_task(name: str | registry.TaskSpec, cache: str | os.PathLike | None = None, start: str = "motion_planned") -> TaskScene:
+  """Compiles the scene of a task (name or MyoSuite id) and loads its reference; an Adroit task starts at TCDM's
+  start state `start` (`motion_planned` or `initialized`), a MyoDM task at its one pre-grasp."""
+  task = name if isinstance(name, registry.TaskSpec) else registry.get_task(name)
+  return BUILDERS[task.family].load(task, cache, start)
+
+
+def reference_frames(name: str | registry.TaskSpec, cache: str | os.PathLike | None = None) -> int:
+  """The number of frames of a task's reference file."""
+  task = name if isinstance(name, registry.TaskSpec) else registry.get_task(name)
+  return BUILDERS[task.family].frames(task, cache)
 
 
 def object_geoms(model: mujoco.MjModel, body: int) -> np.ndarray:
@@ -153,10 +279,14 @@ def object_geoms(model: mujoco.MjModel, body: int) -> np.ndarray:
 def model_info(scene: TaskScene) -> dict:
   """Dimensions of a task's model, as `myodex info` prints them."""
   m = scene.model
-  pieces = [g for g in object_geoms(m, scene.object_body) if m.geom_group[g] == 3]
+  # The object body holds its visual mesh first, then its convex pieces.
+  pieces = object_geoms(m, scene.object_body)[1:]
+  own_length = {} if scene.episode_length is None else {"episode_length": scene.episode_length}
   return {
     "task": scene.task.name,
     "id": scene.task.id,
+    "family": scene.task.family,
+    "robot": scene.robot.name,
     "object": scene.task.object,
     "nq": m.nq,
     "nv": m.nv,
@@ -170,4 +300,5 @@ def model_info(scene: TaskScene) -> dict:
     "object_pieces": len(pieces),
     "timestep": m.opt.timestep,
     "reference_frames": scene.reference.nframe,
+    **own_length,
   }

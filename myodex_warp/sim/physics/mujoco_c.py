@@ -53,6 +53,7 @@ class MujocoPhysics:
     self.device = device
     self.nworld = mixed.nworld
     self.model_host = mixed.model
+    self._bias_dofs = mixed.bias_dofs
     check_multiccd_objects(cfg)
     self._models = world_models(mixed, cfg.ccd_iterations, cfg.multiccd, cfg.multiccd_objects)
     # MuJoCo C resets a world whose qpos, qvel or qacc turns non-finite to qpos0 and steps on, which would hide
@@ -105,8 +106,15 @@ class MujocoPhysics:
     try:
       # One physics step a call, so that the counts of every step reach the peaks (no slower than nstep: the
       # call costs microseconds against a step's tenth of a millisecond).
-      for _ in range(self.cfg.nsubstep):
-        mujoco.mj_step(m, d)
+      for k in range(self.cfg.nsubstep):
+        if k == 0 and self._bias_dofs:
+          # The robot's bias force of the control step's starting state, held for all its physics steps
+          # (`MixedModel.bias_dofs`): mj_step1 computes it, and mj_step1 then mj_step2 is mj_step.
+          mujoco.mj_step1(m, d)
+          d.qfrc_applied[: self._bias_dofs] = d.qfrc_bias[: self._bias_dofs]
+          mujoco.mj_step2(m, d)
+        else:
+          mujoco.mj_step(m, d)
         self._ncon[w] = max(self._ncon[w], d.ncon)
         self._nefc[w] = max(self._nefc[w], d.nefc)
     except mujoco.FatalError:

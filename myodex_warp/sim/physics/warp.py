@@ -43,11 +43,12 @@ class WarpPhysics:
     import mujoco_warp as mjw
     import warp as wp
 
-    from myodex_warp.sim import buffer_peaks, unused_kernels
+    from myodex_warp.sim import applied_bias, buffer_peaks, unused_kernels
 
     self._mjw = mjw
     self._wp = wp
     self._buffer_peaks = buffer_peaks.buffer_peaks
+    self._applied_bias = applied_bias.applied_bias
     self.cfg = cfg
     self.label = label
     self.njmax_option = njmax_option
@@ -67,6 +68,7 @@ class WarpPhysics:
       mixed = dataclasses.replace(mixed, model=copy.copy(mixed.model))
       set_options(mixed.model, cfg.ccd_iterations, cfg.multiccd)
     self.model_host = mixed.model
+    self._bias_dofs = mixed.bias_dofs
     wp.config.quiet = True
     wp.init()
     self._wp_device = wp.get_device(device)
@@ -110,8 +112,15 @@ class WarpPhysics:
 
   def _substeps(self) -> None:
     with self._skipping():
-      for _ in range(self.cfg.nsubstep):
-        self._mjw.step(self.m, self.d)
+      for k in range(self.cfg.nsubstep):
+        if k == 0 and self._bias_dofs:
+          # The robot's bias force of the control step's starting state, held for all its physics steps
+          # (`MixedModel.bias_dofs`), as MujocoPhysics: step1 computes it, step1 then step2 is step.
+          self._mjw.step1(self.m, self.d)
+          self._applied_bias(self.d, self._bias_dofs)
+          self._mjw.step2(self.m, self.d)
+        else:
+          self._mjw.step(self.m, self.d)
         self._buffer_peaks(self.d, *self._peaks)
     # mj_step leaves the kinematics of the state before its last integration; refresh them so that the
     # task terms read the pose of the new qpos, as MyoSuite does after its mj_forward.
