@@ -9,10 +9,14 @@ arm at the origin of its slides and hinges, 0.1-0.6 m and rad from where most re
 MyoSuite's. The arm follows its targets slowly either way: its slides carry 81.9 kg (77.2 kg of it the hidden skin
 mesh of MyoSuite's model) on springs of 175 N/m, and ARTz's 175 N/m cannot lift that weight (803 N) off its lower
 limit. Evaluation uses the mapping the checkpoint was trained with.
+
+The Adroit's 30 position servos take TCDM's mapping instead (`ctrlrange`): ctrl = mid + a × half of each
+actuator's ctrlrange. Which mapping a robot takes is its description's (`sim/robots.py`, `control_mapping`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -59,3 +63,23 @@ def residual_arm(ctrl: torch.Tensor, actions: torch.Tensor, arm_reference: torch
   narm = arm_reference.shape[-1]
   arm = arm_reference + scale * actions[:, :narm].clamp(-1.0, 1.0)
   return torch.cat((arm.to(ctrl.dtype), ctrl[:, narm:]), -1)
+
+
+def ctrlrange_to_ctrl(actions: torch.Tensor, mid: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
+  """(..., nu) actions in [-1, 1] to TCDM's controls: clip(a, -1, 1) × half + mid of each actuator's ctrlrange
+  (mid and half (nu,))."""
+  return actions.clamp(-1.0, 1.0) * half + mid
+
+
+def control_mapping(control: str, model: mujoco.MjModel, device: str | torch.device) -> Callable[[torch.Tensor], torch.Tensor]:
+  """The robot's mapping (`Robot.control`) of (..., nu) actions to controls on `device`: `myosuite`
+  (`actions_to_ctrl`, the muscles of `model` get the sigmoid) or `ctrlrange` (`ctrlrange_to_ctrl` over
+  `model.actuator_ctrlrange`)."""
+  if control == "myosuite":
+    muscle = torch.tensor(muscle_actuators(model), device=device)
+    return lambda actions: actions_to_ctrl(actions, muscle)
+  if control == "ctrlrange":
+    low, high = torch.tensor(model.actuator_ctrlrange.T, dtype=torch.float32, device=device)
+    mid, half = 0.5 * (high + low), 0.5 * (high - low)
+    return lambda actions: ctrlrange_to_ctrl(actions, mid, half)
+  raise unknown_value("control mapping", control, ("myosuite", "ctrlrange"))

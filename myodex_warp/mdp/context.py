@@ -14,12 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp import math as mdp_math
-from myodex_warp.sim.scene import NARM, TaskScene
-from myodex_warp.tasks.reference import NROBOT
-
-CONTROL_DT = 0.02
-"""Seconds per control step (10 physics steps of 2 ms), the spacing of the reference frames."""
+from myodex_warp.sim.scene import TaskScene
 
 
 @dataclass
@@ -28,13 +25,21 @@ class TaskTable:
 
   Attributes:
     names: the T task names.
-    robot: (T, F, 29) target qpos[:29], padded by repeating the last frame.
+    robot: (T, F, nref) target qpos[:nref] of the hand reference (MyoDM: 29; TCDM's has none: 0), padded by
+      repeating the last frame.
     object: (T, F, 7) target object position and quaternion (the position as `targets` defines it, TARGETS).
     nframe: (T,) frames of each reference.
-    qpos_init: (T, nq) pre-grasp qpos, float64 so that MuJoCo C resets to it exactly.
-    qpos_ref: (T, F, nq) qpos of each reference frame (hand and object posed there), float64.
+    qpos_init: (T, nq) start qpos, float64 so that MuJoCo C resets to it exactly; qvel_init: (T, nv) likewise.
+    qpos_ref: (T, F, nq) qpos of each reference frame (hand and object posed there), float64; None where the
+      references hold no hand posture (TCDM).
     lift_z: (T,) lift-bonus height.
     vocab_index: (T,) each task's index in the one-hot vocabulary.
+    episode_length: (T,) control steps of each task's episodes.
+    success_frames: (T,) the frames an episode's success is the share of (`mdp/metrics.py`).
+    control_dt: (T,) seconds per control step (the model's timestep × physics steps), the reference clock's.
+    nrobot: the robot's joints, first in qpos; the object's three slides and three hinges follow.
+    hold_last: whether an episode's success holds the object's last position for its frames after the
+      episode stops (TCDM's `obj_success`), instead of counting them as failures (the paper's S).
   """
 
   names: tuple[str, ...]
@@ -42,27 +47,49 @@ class TaskTable:
   object: torch.Tensor
   nframe: torch.Tensor
   qpos_init: torch.Tensor
-  qpos_ref: torch.Tensor
+  qpos_ref: torch.Tensor | None
   lift_z: torch.Tensor
   vocab_index: torch.Tensor
+  episode_length: torch.Tensor
+  success_frames: torch.Tensor
+  control_dt: torch.Tensor
+  qvel_init: torch.Tensor
+  nrobot: int
+  hold_last: bool
 
   @staticmethod
-  def build(scenes: list[TaskScene], vocabulary: tuple[str, ...], device: str, targets: str = "reachable") -> TaskTable:
+  def build(
+    scenes: list[TaskScene], vocabulary: tuple[str, ...], device: str, targets: str = "reachable", episode_length: int = 75, nsubstep: int = 10
+  ) -> TaskTable:
+    """The table of `scenes`; `episode_length` 0 gives each task its own (TCDM's L − 1)."""
     nframe_max = max(s.reference.nframe for s in scenes)
 
     def padded(arrays: list[np.ndarray], dtype: torch.dtype = torch.float32) -> torch.Tensor:
       out = np.stack([np.concatenate([a, np.repeat(a[-1:], nframe_max - len(a), axis=0)]) for a in arrays])
       return torch.tensor(out, dtype=dtype, device=device)
 
+    lengths = [episode_length or s.episode_length for s in scenes]
+    if None in lengths:
+      lacking = [s.name for s, n in zip(scenes, lengths) if n is None]
+      raise MyoDexError(f"episode_length 0 gives each task the length of its own, which {lacking} have not; give the number of control steps (75)")
+    own_frames = [s.success_frames for s in scenes]
+    hold_last = all(n is not None for n in own_frames)
+    references = [s.reference_qpos for s in scenes]
     return TaskTable(
       names=tuple(s.name for s in scenes),
       robot=padded([s.reference.robot for s in scenes]),
       object=padded([s.object_targets(targets) for s in scenes]),
       nframe=torch.tensor([s.reference.nframe for s in scenes], device=device),
       qpos_init=torch.tensor(np.stack([s.qpos_init for s in scenes]), dtype=torch.float64, device=device),
-      qpos_ref=padded([s.reference_qpos for s in scenes], torch.float64),
+      qpos_ref=padded(references, torch.float64) if all(r is not None for r in references) else None,
       lift_z=torch.tensor([s.lift_z for s in scenes], dtype=torch.float32, device=device),
       vocab_index=torch.tensor([vocabulary.index(s.name) for s in scenes], device=device),
+      episode_length=torch.tensor(lengths, device=device),
+      success_frames=torch.tensor(own_frames if hold_last else lengths, device=device),
+      control_dt=torch.tensor([s.model.opt.timestep * nsubstep for s in scenes], dtype=torch.float32, device=device),
+      qvel_init=torch.tensor(np.stack([s.qvel_init for s in scenes]), dtype=torch.float64, device=device),
+      nrobot=scenes[0].robot.nrobot,
+      hold_last=hold_last,
     )
 
   def frame(self, task: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
@@ -79,14 +106,15 @@ class StepContext:
     step: (nworld,) control steps since the world's reset (its reference clock).
     task: (nworld,) index into the TaskTable.
     obj_pos: (nworld, 3) object COM (xipos of the object body); obj_quat: (nworld, 4) its inertial frame.
-    wrist_pos: (nworld, 3) COM of the lunate, MyoSuite's wrist.
+    wrist_pos: (nworld, 3) COM of the robot's palm body (MyoHand's lunate, MyoSuite's wrist; Adroit's palm).
     target_pos, target_quat: (nworld, 3), (nworld, 4) the reference object pose at this step.
-    target_robot: (nworld, 29) the reference qpos[:29] at this step.
+    target_robot: (nworld, nref) the reference qpos[:nref] at this step (nref 0 without a hand reference).
     rot_diff: (nworld, 4) obj_quat ⊗ conj(target_quat), the rotation from target to object.
     pos_err: (nworld,) ‖obj_pos − target_pos‖; rot_err: (nworld,) MyoSuite's rotation distance (rad).
     hand_obj_dist: (nworld,) ‖obj_pos − wrist_pos‖.
     lift_z: (nworld,) the world's lift-bonus height.
     finite: (nworld,) bool, whether qpos, qvel and act are all finite.
+    hand_points: (nworld, P, 3) COMs of the robot's `point_bodies`, or None for a robot without.
   """
 
   qpos: torch.Tensor
@@ -107,6 +135,7 @@ class StepContext:
   lift_z: torch.Tensor
   finite: torch.Tensor
   table: TaskTable
+  hand_points: torch.Tensor | None = None
 
 
 def step_context(
@@ -120,11 +149,13 @@ def step_context(
   ximat: torch.Tensor,
   object_body: int,
   wrist_body: int,
+  point_bodies: torch.Tensor | None = None,
 ) -> StepContext:
   """Gathers the targets and computes the errors of one control step.
 
   Args:
     xipos: (nworld, nbody, 3) and ximat: (nworld, nbody, 3, 3), the kinematics of `qpos`.
+    point_bodies: (P,) ids of the bodies `hand_points` holds, or None.
   """
   frame = table.frame(task, step)
   target = table.object[task, frame]
@@ -155,6 +186,7 @@ def step_context(
     lift_z=table.lift_z[task],
     finite=torch.isfinite(state).all(-1),
     table=table,
+    hand_points=None if point_bodies is None else xipos[:, point_bodies].to(torch.float32, copy=True),
   )
 
 
@@ -163,12 +195,21 @@ def where_context(mask: torch.Tensor, a: StepContext, b: StepContext) -> StepCon
   fields = {}
   for f in dataclasses.fields(StepContext):
     x, y = getattr(a, f.name), getattr(b, f.name)
-    # Fields that are one object in both (the task indices, the table) need no selection.
+    # Fields that are one object in both (the task indices, the table, an absent field) need no selection.
     fields[f.name] = x if x is y else torch.where(mask.view(-1, *(1,) * (x.dim() - 1)), x, y)
   return StepContext(**fields)
 
 
-ARM = slice(0, NARM)
-ROBOT = slice(0, NROBOT)
-OBJECT_SLIDES = slice(NROBOT, NROBOT + 3)
-OBJECT_HINGES = slice(NROBOT + 3, NROBOT + 6)
+def object_slides(ctx: StepContext) -> slice:
+  """The object's three slides in qpos and qvel, after the robot's joints."""
+  return slice(ctx.table.nrobot, ctx.table.nrobot + 3)
+
+
+def object_hinges(ctx: StepContext) -> slice:
+  """The object's three hinges (about x, then y, then z) in qpos and qvel, after its slides."""
+  return slice(ctx.table.nrobot + 3, ctx.table.nrobot + 6)
+
+
+def hand_reference(ctx: StepContext) -> slice:
+  """The joints the hand reference `target_robot` describes: the first nref of qpos (none for TCDM's)."""
+  return slice(0, ctx.target_robot.shape[-1])

@@ -110,6 +110,12 @@ def diff_angle(diff: torch.Tensor) -> torch.Tensor:
   return (2.0 * torch.atan2(torch.linalg.vector_norm(diff[..., 1:], dim=-1), diff[..., 0])).abs()
 
 
+def shortest_angle(diff: torch.Tensor) -> torch.Tensor:
+  """The angle (...,) of the rotation of a (..., 4) difference quaternion the short way round, 2 atan2(|v|, |w|)
+  in [0, π]: TCDM's rotation distance (pyquaternion's angle wrapped to [-π, π], its absolute value)."""
+  return 2.0 * torch.atan2(torch.linalg.vector_norm(diff[..., 1:], dim=-1), diff[..., 0].abs())
+
+
 def rotation_angle(q_obj: torch.Tensor, q_target: torch.Tensor) -> torch.Tensor:
   """MyoSuite's rotation distance (...,): |2 atan2(|v|, w)| of q_obj ⊗ conj(q_target), in [0, 2π].
 

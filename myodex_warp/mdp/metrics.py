@@ -9,6 +9,10 @@ For an episode of the full length L (75 control steps):
 
 A terminated episode counts its missing steps as failures in S, so that losing the object early never scores
 better than holding it.
+
+The Adroit tasks' S is TCDM's `obj_success` instead: the share of the trajectory's F − 1 frames after the first
+with the COM within 1 cm of the target, where after the episode stops (early, or at L − 1 < F − 1 steps) the
+object's last position is held for the frames left, as TCDM's error tracker fills them (`TaskTable.hold_last`).
 """
 
 from __future__ import annotations
@@ -29,19 +33,27 @@ class EpisodeMetrics:
 
   _FIELDS = ("episodes", "success", "error", "orientation", "solved", "length", "nonfinite")
 
-  def __init__(self, nworld: int, ntask: int, episode_length: int, device: str):
-    self.episode_length = episode_length
+  def __init__(self, nworld: int, ntask: int, success_frames: int | torch.Tensor, device: str):
+    """`success_frames`: the frames S is the share of, one number or (nworld,) per world (the episode length
+    L, or TCDM's F − 1)."""
+    self.success_frames = success_frames
     # The running sums are rows of one tensor and the totals one tensor so that a step clears and closes
     # them in one operation each.
     self._sums = torch.zeros(4, nworld, device=device)
     self._hits, self._err, self._rot, self._len = self._sums
     self._totals = torch.zeros(len(self._FIELDS), ntask, device=device)
     self._finished = torch.zeros(len(self._FIELDS), nworld, device=device)
+    self._held = torch.zeros(nworld, device=device)
 
   def accumulate(self, ctx: StepContext, valid: torch.Tensor) -> None:
     """Adds this step's errors of the worlds whose state is finite (`valid`, (nworld,) bool)."""
     w = valid.float()
-    self._hits += w * (ctx.pos_err < SUCCESS_RADIUS).float()
+    hit = (ctx.pos_err < SUCCESS_RADIUS).float()
+    if ctx.table.hold_last:
+      # TCDM's tracker keeps its F - 1 frames: the steps of a longer episode after them do not count.
+      hit = hit * (ctx.step <= ctx.table.success_frames[ctx.task]).float()
+      self._held = held_hits(ctx)
+    self._hits += w * hit
     self._err += w * torch.nan_to_num(ctx.pos_err)
     self._rot += w * torch.nan_to_num(mdp_math.geodesic_angle(ctx.obj_quat, ctx.target_quat))
     self._len += 1.0
@@ -52,7 +64,7 @@ class EpisodeMetrics:
     cleared = done.float()
     d = cleared if counted is None else (done & counted).float()
     length = self._len.clamp(min=1.0)
-    success = self._hits / self.episode_length
+    success = (self._hits + self._held) / self.success_frames
     per_world = torch.stack(
       (
         d,
@@ -100,3 +112,14 @@ class EpisodeMetrics:
       row["nonfinite"] = float(totals["nonfinite"][i])
       out[name] = row
     return out
+
+
+def held_hits(ctx: StepContext) -> torch.Tensor:
+  """(nworld,) the frames after this step, up to the task's `success_frames`, whose target the object's position
+  now is within SUCCESS_RADIUS of: what TCDM's tracker counts when the episode stops here and it holds the last
+  position for the frames left."""
+  table = ctx.table
+  frames = mdp_math.constant(tuple(range(table.object.shape[1])), ctx.step.device, torch.long)
+  later = (frames > ctx.step[:, None]) & (frames <= table.success_frames[ctx.task][:, None])
+  near = torch.linalg.vector_norm(table.object[ctx.task, :, :3] - ctx.obj_pos[:, None], dim=-1) < SUCCESS_RADIUS
+  return (near & later).sum(-1).float()

@@ -4,6 +4,10 @@ MyoSuite's 142-dimensional observation is `qpos, qvel, hand_qpos_err, placeholde
 state adds the object pose and velocity and a positional encoding of time; the default adds those, target poses
 a few frames ahead, and a one-hot task code over a fixed vocabulary (SPEC §3).
 
+The Adroit tasks observe TCDM's state in part and the project's target and time features (ADROIT_TERMS,
+docs/adroit.md): qpos and qvel, the positions of TCDM's 16 hand points, the object's error to its target, the
+targets ahead, the time encoding of the 25 Hz clock and the task code over `adroit43`.
+
 The task code's vocabulary is every MyoDM task (`all90`), not the tasks of the run, so a prior trained on
 `pretrain14` takes a held-out task unchanged: the held-out task's slot is one the prior never saw set, its
 first-layer weights are still their initial values, and fine-tuning trains them.
@@ -18,7 +22,8 @@ from dataclasses import dataclass, field
 import torch
 
 from myodex_warp.mdp import math as mdp_math
-from myodex_warp.mdp.context import OBJECT_HINGES, OBJECT_SLIDES, ROBOT, StepContext
+from myodex_warp.errors import MyoDexError
+from myodex_warp.mdp.context import StepContext, hand_reference, object_hinges, object_slides
 
 
 @dataclass
@@ -67,7 +72,7 @@ def qpos(o: ObsInput) -> torch.Tensor:
   if o.obj_pos is o.ctx.obj_pos:
     return o.ctx.qpos
   q = o.ctx.qpos.clone()
-  q[:, OBJECT_SLIDES] += o.obj_pos - o.ctx.obj_pos
+  q[:, object_slides(o.ctx)] += o.obj_pos - o.ctx.obj_pos
   return q
 
 
@@ -76,8 +81,8 @@ def qvel(o: ObsInput) -> torch.Tensor:
 
 
 def hand_qpos_err(o: ObsInput) -> torch.Tensor:
-  """(nworld, 29) qpos[:29] minus the reference posture."""
-  return o.ctx.qpos[:, ROBOT] - o.ctx.target_robot
+  """(nworld, nref) qpos[:nref] minus the reference posture (MyoDM: 29; empty without a hand reference)."""
+  return o.ctx.qpos[:, hand_reference(o.ctx)] - o.ctx.target_robot
 
 
 def placeholder(o: ObsInput) -> torch.Tensor:
@@ -102,8 +107,9 @@ def obj_rot_err(o: ObsInput) -> torch.Tensor:
 
 def obj_velocity(o: ObsInput) -> torch.Tensor:
   """(nworld, 6) object linear velocity (its slides) and world angular velocity."""
-  omega = mdp_math.hinge_angular_velocity(o.ctx.qpos[:, OBJECT_HINGES], o.ctx.qvel[:, OBJECT_HINGES])
-  return torch.cat((o.ctx.qvel[:, OBJECT_SLIDES], omega), -1)
+  hinges = object_hinges(o.ctx)
+  omega = mdp_math.hinge_angular_velocity(o.ctx.qpos[:, hinges], o.ctx.qvel[:, hinges])
+  return torch.cat((o.ctx.qvel[:, object_slides(o.ctx)], omega), -1)
 
 
 def target_lookahead(o: ObsInput) -> torch.Tensor:
@@ -117,7 +123,7 @@ def target_lookahead(o: ObsInput) -> torch.Tensor:
 
 def time_encoding(o: ObsInput) -> torch.Tensor:
   """(nworld, 2 p) sin and cos of 2π t / period for each period: where the motion is in its cycle."""
-  t = (o.ctx.step.float() * 0.02)[:, None]
+  t = (o.ctx.step.float() * o.ctx.table.control_dt[o.ctx.task])[:, None]
   phase = 2.0 * math.pi * t / mdp_math.constant(o.cfg.time_periods, t.device)
   return torch.cat((torch.sin(phase), torch.cos(phase)), -1)
 
@@ -130,8 +136,15 @@ def task_onehot(o: ObsInput) -> torch.Tensor:
   return torch.zeros((len(index), o.vocab_size), device=index.device).scatter_(1, index[:, None], 1.0)
 
 
+def hand_points(o: ObsInput) -> torch.Tensor:
+  """(nworld, 3 P) world positions of the robot's point bodies (TCDM's wrist and finger points of the Adroit)."""
+  if o.ctx.hand_points is None:
+    raise MyoDexError("the hand_points observation needs a robot with point bodies (the Adroit); leave it out of env.observations")
+  return o.ctx.hand_points.flatten(1)
+
+
 def hand_obj_offset(o: ObsInput) -> torch.Tensor:
-  """(nworld, 3) object COM minus lunate COM (critic term)."""
+  """(nworld, 3) object COM minus palm COM (critic term; MyoHand's lunate)."""
   return o.ctx.obj_pos - o.ctx.wrist_pos
 
 
@@ -154,12 +167,17 @@ TERMS: dict[str, Callable[[ObsInput], torch.Tensor]] = {
     target_lookahead,
     time_encoding,
     task_onehot,
+    hand_points,
     hand_obj_offset,
     lift_state,
   )
 }
 MYOSUITE_TERMS = ("qpos", "qvel", "hand_qpos_err", "placeholder", "obj_com_err", "act")
 """The terms of MyoSuite's 142-dimensional observation, in its order."""
+ADROIT_TERMS = ("qpos", "qvel", "hand_points", "obj_com_err", "obj_rot_err", "target_lookahead", "time_encoding", "task_onehot")
+"""The Adroit tasks' policy observation: TCDM's qpos, qvel and hand points (its state without the points'
+orientations and velocities, which qpos and qvel determine), the project's target and time features and the task
+code; 205 values on an object task with the `adroit43` vocabulary."""
 
 
 def compute(terms: tuple[str, ...], o: ObsInput) -> torch.Tensor:

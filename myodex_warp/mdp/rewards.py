@@ -4,7 +4,12 @@ With the default weights the sum is MyoSuite 2.12.2's TrackEnv reward:
 
   exp(-50 (‖Δp‖ + 0.1 θ/π)) + exp(-40 ‖p_obj − p_lunate‖) + 1·lifted − 2·terminated
 
-Penalties return positive values and carry negative weights.
+and with TCDM's (`tcdm_weights`, the Adroit tasks') TCDM's `ObjectMimic` reward:
+
+  10·exp(-50 (‖Δp‖ + 0.1 φ/π)) + 2.5·lifted
+
+where θ is MyoSuite's rotation distance (0 to 2π) and φ the shortest angle between object and target (0 to π),
+as TCDM's quaternion library measures it. Penalties return positive values and carry negative weights.
 """
 
 from __future__ import annotations
@@ -15,12 +20,20 @@ from dataclasses import dataclass, field
 
 import torch
 
-from myodex_warp.mdp.context import ROBOT, StepContext
+from myodex_warp.mdp import math as mdp_math
+from myodex_warp.mdp.context import StepContext, hand_reference
 
 
 def object_tracking(ctx: StepContext, pos_scale: float = 50.0, rot_weight: float = 0.1) -> torch.Tensor:
   """exp(-pos_scale (‖Δp‖ + rot_weight θ/π)): the object follows its reference pose."""
   return torch.exp(-pos_scale * (ctx.pos_err + rot_weight * ctx.rot_err / math.pi))
+
+
+def object_mimic(ctx: StepContext, pos_scale: float = 50.0, rot_weight: float = 0.1) -> torch.Tensor:
+  """exp(-pos_scale (‖Δp‖ + rot_weight φ/π)), φ the shortest angle between object and target: TCDM's
+  `ObjectMimic` term."""
+  angle = mdp_math.shortest_angle(ctx.rot_diff)
+  return torch.exp(-pos_scale * (ctx.pos_err + rot_weight * angle / math.pi))
 
 
 def hand_object_proximity(ctx: StepContext, scale: float = 40.0) -> torch.Tensor:
@@ -35,7 +48,7 @@ def lift_bonus(ctx: StepContext) -> torch.Tensor:
 
 def hand_pose_tracking(ctx: StepContext, scale: float = 5.0) -> torch.Tensor:
   """exp(-scale ‖qpos[:29] − reference‖²): the hand follows the reference posture (weight 0 in MyoSuite)."""
-  return torch.exp(-scale * (ctx.qpos[:, ROBOT] - ctx.target_robot).square().sum(-1))
+  return torch.exp(-scale * (ctx.qpos[:, hand_reference(ctx)] - ctx.target_robot).square().sum(-1))
 
 
 def muscle_effort(ctx: StepContext) -> torch.Tensor:
@@ -50,6 +63,7 @@ def termination(ctx: StepContext, terminated: torch.Tensor) -> torch.Tensor:
 
 TERMS: dict[str, Callable[..., torch.Tensor]] = {
   "object_tracking": object_tracking,
+  "object_mimic": object_mimic,
   "hand_object_proximity": hand_object_proximity,
   "lift_bonus": lift_bonus,
   "hand_pose_tracking": hand_pose_tracking,
@@ -67,6 +81,11 @@ def _myosuite_weights() -> dict[str, float]:
     "muscle_effort": 0.0,
     "termination": -2.0,
   }
+
+
+def tcdm_weights() -> dict[str, float]:
+  """TCDM's ObjectMimic reward (its `pgdm.yaml`: object_reward_scale 10, lift_bonus_mag 2.5)."""
+  return {"object_mimic": 10.0, "lift_bonus": 2.5}
 
 
 @dataclass
