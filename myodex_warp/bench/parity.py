@@ -34,7 +34,7 @@ from pathlib import Path
 import torch
 
 from myodex_warp.envs.config import EnvCfg
-from myodex_warp.envs.myodex_env import NU, MyoDexEnv
+from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.files import atomic_write_text
 from myodex_warp.sim.physics import PhysicsCfg
@@ -140,7 +140,7 @@ def make_env(cfg: EnvCfg, overrides: dict) -> MyoDexEnv:
   cost out of the setting's wall-clock time.
   """
   env = MyoDexEnv(dataclasses.replace(cfg, physics=dataclasses.replace(cfg.physics, **overrides)))
-  env.step(torch.zeros(env.num_envs, NU, device=env.device))
+  env.step(torch.zeros(env.num_envs, env.num_actions, device=env.device))
   return env
 
 

@@ -36,9 +36,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from myodex_warp.envs.config import EnvCfg
+from myodex_warp.envs.config import env_cfg
 from myodex_warp.envs.myodex_env import NU, MyoDexEnv
-from myodex_warp.mdp.actions import actions_to_ctrl, muscle_actuators
+from myodex_warp.mdp.actions import control_mapping
 from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp.terminations import TerminationCfg
 from myodex_warp.sim.physics import PhysicsCfg, check_ccd_block_dim, check_device
@@ -74,8 +74,9 @@ class BenchArgs:
   """Worlds of the rollout baseline at most: its throughput is flat beyond a few hundred worlds, and 16384
   worlds on 16 cores would take half a minute per timing."""
   out: str = "bench.json"
-  targets: str = "reachable"
-  """`reachable` or `myosuite` (EnvCfg.targets); with `episode_resets` it decides when episodes end."""
+  targets: str = ""
+  """`reachable` or `myosuite` for the MyoDM tasks (EnvCfg.targets), `tcdm` for the Adroit tasks; empty: the
+  family's default. With `episode_resets` it decides when episodes end."""
   nconmax: int = 160
   njmax: int = 600
   ccd_iterations: int | None = None
@@ -115,14 +116,15 @@ def device_sync(device: str):
   return torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
 
 
-def uniform_actions(nstep: int, nworld: int, device: str = "cpu") -> torch.Tensor:
-  """(nstep, nworld, NU) uniform random actions in [-1, 1] from a generator seeded 0 on `device`.
+def uniform_actions(nstep: int, nworld: int, device: str = "cpu", nu: int = NU) -> torch.Tensor:
+  """(nstep, nworld, nu) uniform random actions in [-1, 1] from a generator seeded 0 on `device` (nu: the
+  robot's actions, the MyoHand's 45 by default).
 
   The benchmark's trajectories: the same arguments give the same actions, so the env, raw physics and rollout
   timings of one batch follow the same controls (the rollout's CPU draw equals the env's on the CPU).
   """
   generator = torch.Generator(device=device).manual_seed(0)
-  return torch.rand(nstep, nworld, NU, device=device, generator=generator) * 2 - 1
+  return torch.rand(nstep, nworld, nu, device=device, generator=generator) * 2 - 1
 
 
 def _physics_cfg(backend: str, args: BenchArgs) -> PhysicsCfg:
@@ -150,7 +152,8 @@ class EnvTimer:
   """
 
   def __init__(self, tasks: str, nworld: int, device: str, backend: str, args: BenchArgs):
-    cfg = EnvCfg(tasks=(tasks,), num_envs=nworld, device=device, physics=_physics_cfg(backend, args), world_order=args.world_order, targets=args.targets)
+    targets = {"targets": args.targets} if args.targets else {}
+    cfg = env_cfg(tasks=(tasks,), num_envs=nworld, device=device, physics=_physics_cfg(backend, args), world_order=args.world_order, **targets)
     if not args.episode_resets:
       cfg.episode_length = args.warmup + 2 * args.steps + args.profile_steps + 1
       cfg.terminations = TerminationCfg(object_fail=math.inf, hand_fail=math.inf)
@@ -158,7 +161,7 @@ class EnvTimer:
     if device.startswith("cuda"):
       torch.cuda.reset_peak_memory_stats(device)
     self.env = env = MyoDexEnv(cfg)
-    self.actions = uniform_actions(args.warmup + args.steps, nworld, device)
+    self.actions = uniform_actions(args.warmup + args.steps, nworld, device, env.num_actions)
     self.sync = device_sync(device)
     for k in range(args.warmup):
       env.step(self.actions[k])
@@ -251,6 +254,9 @@ class RolloutTimer:
   world, and it checks only the state sizes of the models: an MjData of one object's model is too small for an
   object with more geoms. The threads' MjData are therefore made from the mixed model, whose arrays are at least
   as large as any object's (the MuJoCo C backend does the same).
+
+  `mujoco.rollout` takes its inputs ahead of time, so it cannot apply the Adroit's bias compensation, a force of
+  each control step's state: on the Adroit tasks it times the same physics without it (other trajectories).
   """
 
   def __init__(self, tasks: str, nworld: int, args: BenchArgs):
@@ -274,11 +280,12 @@ class RolloutTimer:
     for w, t in enumerate(world_task):
       d = mujoco.MjData(self.models[w])
       d.qpos[:] = scenes[t].qpos_init
+      d.qvel[:] = scenes[t].qvel_init
       mujoco.mj_getState(self.models[w], d, self.state[w], spec)
     # The env's timed actions (same seed) mapped to controls as the env maps them, held for 10 physics steps.
-    actions = uniform_actions(args.warmup + args.steps, nworld)[args.warmup :]
-    muscle = torch.tensor(muscle_actuators(self.models[0]))
-    ctrl = actions_to_ctrl(actions, muscle).permute(1, 0, 2).double().numpy()
+    robot = scenes[0].robot
+    actions = uniform_actions(args.warmup + args.steps, nworld, nu=robot.nu)[args.warmup :]
+    ctrl = control_mapping(robot.control, self.models[0], "cpu")(actions).permute(1, 0, 2).double().numpy()
     self.control = np.repeat(ctrl, 10, axis=1)
     self.pool = rollout.Rollout(nthread=self.nthread)
     self.pool.rollout(self.models, self.data, self.state, self.control[:, :10], nstep=10)

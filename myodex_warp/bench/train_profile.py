@@ -181,7 +181,7 @@ def main(args: TrainProfileArgs) -> dict:
   total = cfg_lib.total_iterations(cfg)
   result["budget_samples"] = total * n
   result["estimated_budget_s"] = startup_s + iterations[0]["wall_s"] + (total - 1) * mean["wall_s"]
-  actions = uniform_actions(args.random_steps + args.kernel_profile_steps, env.num_envs, device)
+  actions = uniform_actions(args.random_steps + args.kernel_profile_steps, env.num_envs, device, env.num_actions)
   if args.random_steps > 0:
     with torch.inference_mode():
       for a in actions[: args.random_steps]:

@@ -34,7 +34,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 
 from myodex_warp.envs.config import EnvCfg
-from myodex_warp.envs.myodex_env import NU, MyoDexEnv
+from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.mdp.observations import MYOSUITE_TERMS, ObservationCfg
 from myodex_warp.sim.physics import PhysicsCfg
@@ -54,7 +54,7 @@ class MyoDexVectorEnv(VectorEnv):
     self.num_envs = cfg.num_envs
     self.device = torch.device(self.env.device)
     self.single_observation_space = Box(-np.inf, np.inf, (self.env.obs_dims["policy"],), np.float32)
-    self.single_action_space = Box(-1.0, 1.0, (NU,), np.float32)
+    self.single_action_space = Box(-1.0, 1.0, (self.env.num_actions,), np.float32)
     self.observation_space = batch_space(self.single_observation_space, self.num_envs)
     self.action_space = batch_space(self.single_action_space, self.num_envs)
     self._return = torch.zeros(self.num_envs, device=self.device)

@@ -1,18 +1,23 @@
-"""The batched MyoDM environment: N worlds, any mix of tasks, one physics backend, task logic in torch.
+"""The batched environment: N worlds, any mix of tasks of one family, one physics backend, task logic in torch.
 
-One `step(actions)`:
+The tasks' family names the robot (`sim/robots.py`): MyoDM's tasks the MyoHand (45 actions), the Adroit tasks
+the Adroit (30 actions, TCDM's task definition, docs/adroit.md). One `step(actions)`:
 
-1. maps the (nworld, 45) actions to controls (`mdp/actions.py`): clipped to [-1, 1]; the 39 muscles get
-   1/(1 + exp(-5 (a − 0.5))) and the 6 arm actuators the raw value, which MuJoCo clamps to their ctrlrange
-   (MyoSuite's BaseV0.step), or with `actions.arm = residual` the reference's arm pose plus the scaled action;
-2. runs 10 physics steps (one CUDA graph on the GPU) and refreshes the kinematics;
+1. maps the (nworld, nu) actions to controls (`mdp/actions.py`) as the robot's description says: for the
+   MyoHand, clipped to [-1, 1], the 39 muscles get 1/(1 + exp(-5 (a − 0.5))) and the 6 arm actuators the raw
+   value, which MuJoCo clamps to their ctrlrange (MyoSuite's BaseV0.step), or with `actions.arm = residual` the
+   reference's arm pose plus the scaled action; for the Adroit mid + a × half of each ctrlrange (TCDM's);
+2. runs 10 physics steps (one CUDA graph on the GPU) and refreshes the kinematics; a robot with
+   `bias_compensation` (the Adroit) gets its bias force applied for them (`sim/applied_bias.py`);
 3. computes the step context, termination, time-out, reward terms and metrics of the new state; worlds whose
    state became non-finite terminate, are counted, and get zero for every reward term but the termination;
 4. resets the finished worlds to their own task's pre-grasp with their reference clock at zero (or, a
-   `reference_starts` share of them, to a random reference frame with the clock there);
-5. returns the observations of the new (or reset) states. A world reset to the pre-grasp is at rest with zero
-   activation at step 0, the same at every reset, so its context rows are those of the context taken at the
-   last `reset()`; with reference starts the context of the new states is computed from the physics state.
+   `reference_starts` share of them, to a random reference frame with the clock there); an episode lasts its
+   task's `TaskTable.episode_length` control steps;
+5. returns the observations of the new (or reset) states. A world reset to the pre-grasp is in the same state
+   at every reset (at rest with zero activation on the MyoHand, TCDM's start velocities on the Adroit), so its
+   context rows are those of the context taken at the last `reset()`; with reference starts the context of the
+   new states is computed from the physics state.
 
 All of it is batched torch on zero-copy views of the physics state: no per-world Python and no host
 synchronisation inside a step.
@@ -37,10 +42,12 @@ from myodex_warp.mdp.rewards import compute_rewards
 from myodex_warp.mdp.terminations import object_lost
 from myodex_warp.sim import mixed as mixed_lib
 from myodex_warp.sim.physics import check_device, make_physics, resolve_backend
-from myodex_warp.sim.scene import NARM, TaskScene, load_task
+from myodex_warp.sim.robots import MYOHAND, get_robot
+from myodex_warp.sim.scene import TaskScene, load_task
 from myodex_warp.tasks import registry
 
-NU = 45
+NU = MYOHAND.nu
+"""The MyoHand's 45 actions, which the MyoDM tasks take; an environment's own is `MyoDexEnv.num_actions`."""
 
 
 WORLD_ORDERS = ("interleaved", "grouped")
@@ -87,14 +94,18 @@ class StepResult:
 
 
 class MyoDexEnv:
-  """N MyoDM worlds holding any mix of tasks (see the module docstring for one step)."""
+  """N worlds holding any mix of tasks of one family (see the module docstring for one step)."""
 
   def __init__(self, cfg: EnvCfg):
     self.cfg = cfg
     check_task_options(cfg)
     self.device = check_device(cfg.device)
     self.backend = resolve_backend(cfg.physics.backend, self.device)
-    self.scenes: list[TaskScene] = [load_task(t, cfg.cache_dir) for t in registry.resolve(cfg.tasks)]
+    tasks = registry.resolve(cfg.tasks)
+    self.family = registry.family_of(tasks)
+    self.robot = get_robot(tasks[0].robot)
+    self.num_actions = self.robot.nu
+    self.scenes: list[TaskScene] = [load_task(t, cfg.cache_dir, cfg.pregrasp) for t in tasks]
     self.task_names = tuple(s.name for s in self.scenes)
     self.num_envs = cfg.num_envs
     self.world_task_np = assign_worlds(len(self.scenes), cfg.num_envs, tuple(cfg.task_weights), cfg.world_order)
@@ -103,29 +114,40 @@ class MyoDexEnv:
     self.physics = make_physics(self.mixed, physics_device, cfg.physics)
     self.model = self.mixed.model
     self.object_body = self.mixed.object_body
-    self.wrist_body = self.model.body("lunate").id
-    self._muscle = torch.tensor(action_lib.muscle_actuators(self.model), device=self.device)
+    self.wrist_body = self.model.body(self.robot.palm_body).id
+    points = [self.model.body(b).id for b in self.robot.point_bodies]
+    self._point_bodies = torch.tensor(points, device=self.device) if points else None
+    self._to_ctrl = action_lib.control_mapping(self.robot.control, self.model, self.device)
     vocabulary = tuple(t.name for t in registry.split(cfg.observations.vocabulary))
     missing = [n for n in self.task_names if n not in vocabulary]
     if missing:
-      raise MyoDexError(f"tasks {missing} are not in the observation vocabulary {cfg.observations.vocabulary!r}; use all90")
+      raise MyoDexError(
+        f"tasks {missing} are not in the observation vocabulary {cfg.observations.vocabulary!r}; use all90 (MyoDM) or adroit43 (Adroit)"
+      )
     self.vocab_size = len(vocabulary)
-    self.table = TaskTable.build(self.scenes, vocabulary, self.device, cfg.targets)
+    self.table = TaskTable.build(self.scenes, vocabulary, self.device, cfg.targets, cfg.episode_length, cfg.physics.nsubstep)
     self.world_task = torch.tensor(self.world_task_np, device=self.device)
     self.step_count = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
-    self.metrics = EpisodeMetrics(self.num_envs, len(self.scenes), cfg.episode_length, self.device)
+    self.episode_length = self.table.episode_length[self.world_task]
+    """(nworld,) each world's episode length in control steps."""
+    self.metrics = EpisodeMetrics(self.num_envs, len(self.scenes), self.table.success_frames[self.world_task].float(), self.device)
     self.nonfinite_total = torch.zeros((), device=self.device)
     self._generator = torch.Generator(device=self.device)
     self._generator.manual_seed(cfg.seed)
     # Each world's pre-grasp, on the physics backend's device, gathered once rather than at every reset.
     self._qpos_init = self.table.qpos_init[self.world_task].to(physics_device)
-    self._qvel_init = torch.zeros(self.num_envs, self.model.nv, device=physics_device)
+    self._qvel_init = self.table.qvel_init[self.world_task].to(physics_device)
     # Whether each world's episode in progress started at the pre-grasp, as evaluation's do: only those count
     # in the episode metrics, so that training's success stays comparable with `myodex eval`'s.
     self._from_pregrasp = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
     # How many of its reference's frames a world may start at: each leaves at least one step of the episode.
-    self._start_frames = self.table.nframe[self.world_task].clamp(max=cfg.episode_length) - 1
+    self._start_frames = torch.minimum(self.table.nframe[self.world_task], self.episode_length) - 1
     self.reset()
+
+  @property
+  def max_episode_length(self) -> int:
+    """The longest episode of the batch's tasks, in control steps (every task's with a fixed `episode_length`)."""
+    return int(self.table.episode_length.max())
 
   # Observations ---------------------------------------------------------------------------------------------
 
@@ -142,6 +164,7 @@ class MyoDexEnv:
       self._on_device(p.ximat),
       self.object_body,
       self.wrist_body,
+      self._point_bodies,
     )
 
   def _on_device(self, x: torch.Tensor) -> torch.Tensor:
@@ -163,12 +186,14 @@ class MyoDexEnv:
   # Stepping -------------------------------------------------------------------------------------------------
 
   def actions_to_ctrl(self, actions: torch.Tensor) -> torch.Tensor:
-    """The controls (nworld, nu) of actions (nworld, 45) for this control step, as `cfg.actions` maps them."""
-    ctrl = action_lib.actions_to_ctrl(actions, self._muscle)
+    """The controls (nworld, nu) of actions (nworld, nu) for this control step, as the robot and `cfg.actions`
+    map them."""
+    ctrl = self._to_ctrl(actions)
     if self.cfg.actions.arm == "residual":
       # The arm's target is the reference's pose at the end of this control step.
       frame = self.table.frame(self.world_task, self.step_count + 1)
-      ctrl = action_lib.residual_arm(ctrl, actions, self.table.robot[self.world_task, frame, :NARM], self.cfg.actions.arm_scale)
+      arm = self.table.robot[self.world_task, frame, : self.robot.narm]
+      ctrl = action_lib.residual_arm(ctrl, actions, arm, self.cfg.actions.arm_scale)
     return ctrl
 
   def reset(self, seed: int | None = None) -> dict[str, torch.Tensor]:
@@ -201,8 +226,8 @@ class MyoDexEnv:
     self.step_count = torch.where(mask, start, self.step_count)
 
   def step(self, actions: torch.Tensor) -> StepResult:
-    if actions.shape != (self.num_envs, NU):
-      raise MyoDexError(f"actions have shape {tuple(actions.shape)}, expected ({self.num_envs}, {NU})")
+    if actions.shape != (self.num_envs, self.num_actions):
+      raise MyoDexError(f"actions have shape {tuple(actions.shape)}, expected ({self.num_envs}, {self.num_actions})")
     self.physics.ctrl.copy_(self.actions_to_ctrl(actions.to(self.device)).to(self.physics.ctrl.device))
     self.physics.step()
     self.step_count += 1
@@ -210,7 +235,7 @@ class MyoDexEnv:
     finite = ctx.finite
     nonfinite = ~finite
     terminated = object_lost(self.cfg.terminations, ctx) | nonfinite
-    time_out = (self.step_count >= self.cfg.episode_length) & ~terminated
+    time_out = (self.step_count >= self.episode_length) & ~terminated
     reward, terms = compute_rewards(self.cfg.rewards, ctx, terminated)
     # A world whose physics blew up has NaN in every term; it keeps only its termination penalty.
     terms = {k: torch.where(finite, v, 0.0) if k != "termination" else v for k, v in terms.items()}

@@ -17,7 +17,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from myodex_warp.distributed import Processes
-from myodex_warp.envs.myodex_env import NU, MyoDexEnv
+from myodex_warp.envs.myodex_env import MyoDexEnv
 
 _LOGGED = {"success": "success", "error": "error", "orientation": "orientation", "solved": "solved", "length": "episode_length"}
 
@@ -30,8 +30,8 @@ class RslRlVecEnv(VecEnv):
     self.processes = processes
     self.cfg = env.cfg
     self.num_envs = env.num_envs
-    self.num_actions = NU
-    self.max_episode_length = env.cfg.episode_length
+    self.num_actions = env.num_actions
+    self.max_episode_length = env.max_episode_length
     self.device = env.device
     self.log_interval = log_interval
     self.last_metrics: dict[str, dict[str, float]] = {}

@@ -45,6 +45,11 @@ class Recorded:
     return [self.env.mixed.singles[o] for o in self.env.mixed.world_object]
 
   @property
+  def fps(self) -> float:
+    """Frames a second that play the control steps in real time: 50 for MyoDM's 0.02 s, 25 for the Adroit's."""
+    return 1.0 / (self.env.model.opt.timestep * self.env.cfg.physics.nsubstep)
+
+  @property
   def tasks(self) -> list[str]:
     """Each world's task name."""
     return [self.env.task_names[t] for t in self.env.world_task_np]

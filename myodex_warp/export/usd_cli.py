@@ -42,8 +42,9 @@ def main(args: ExportUsdArgs) -> dict:
       "policy": recorded.policy,
       "success": float(np.mean(success)),
       "steps": args.steps,
-      "targets": args.targets,
+      "targets": recorded.env.cfg.targets,
     },
+    fps=recorded.fps,
   )
   info = export_usd(rollout, args.out)
   print(f"wrote {args.out}: {info['frames']} frames x {info['worlds']} worlds in {info['write_seconds']:.2f} s")

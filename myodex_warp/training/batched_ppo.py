@@ -46,9 +46,12 @@ Obs = Mapping[str, torch.Tensor]
 """Observation groups, `policy` and `critic`, each (rows, dim): a dict or rsl-rl's TensorDict."""
 
 
-def template_models(obs: Obs, actor_cfg: dict, critic_cfg: dict, obs_groups: dict) -> tuple[torch.nn.Module, torch.nn.Module]:
-  """One rsl-rl actor and critic as `rsl_rl_cfg` describes them: the layout (names, shapes) of a learner."""
-  return build_actor(obs, actor_cfg, obs_groups), _build_critic(obs, critic_cfg, obs_groups)
+def template_models(
+  obs: Obs, actor_cfg: dict, critic_cfg: dict, obs_groups: dict, num_actions: int = NU
+) -> tuple[torch.nn.Module, torch.nn.Module]:
+  """One rsl-rl actor of `num_actions` actions (the MyoHand's by default) and critic as `rsl_rl_cfg` describes
+  them: the layout (names, shapes) of a learner."""
+  return build_actor(obs, actor_cfg, obs_groups, num_actions), _build_critic(obs, critic_cfg, obs_groups)
 
 
 def _build_critic(obs: Obs, critic_cfg: dict, obs_groups: dict) -> torch.nn.Module:
@@ -202,10 +205,10 @@ class Storage:
   step: int = 0
 
   @staticmethod
-  def empty(steps: int, k: int, n: int, obs: Obs, device) -> Storage:
+  def empty(steps: int, k: int, n: int, obs: Obs, num_actions: int, device) -> Storage:
     z = lambda *shape: torch.zeros(steps, k, n, *shape, device=device)  # noqa: E731
     observations = {key: torch.zeros(steps, k, n, v.shape[-1], dtype=v.dtype, device=device) for key, v in obs.items()}
-    return Storage(observations, z(NU), z(), z(), z(), z(), z(NU), z(NU), z(), z())
+    return Storage(observations, z(num_actions), z(), z(), z(), z(), z(num_actions), z(num_actions), z(), z())
 
 
 def _rowwise_exp(x: torch.Tensor) -> torch.Tensor:
@@ -239,7 +242,8 @@ class BatchedPPO:
     self.device = next(iter(actor.params.values())).device
     self.learning_rate = torch.full((self.k,), cfg.learning_rate, dtype=torch.float64, device=self.device)
     self.optimizer = BatchedAdam([*actor.params.values(), *critic.params.values()], self.learning_rate)
-    self.storage = Storage.empty(steps, self.k, n, obs, self.device)
+    self.num_actions = actor.params["distribution.log_std_param"].shape[-1]
+    self.storage = Storage.empty(steps, self.k, n, obs, self.num_actions, self.device)
 
   def _distribution(self, obs: Obs) -> Normal:
     mean = self.actor.forward(self.actor.latent(obs, self.k))
@@ -251,9 +255,9 @@ class BatchedPPO:
 
   @torch.no_grad()
   def act(self, obs: Obs) -> torch.Tensor:
-    """(K·n, NU) actions sampled with each learner's own generator; records the transition's first half."""
+    """(K·n, nu) actions sampled with each learner's own generator; records the transition's first half."""
     dist = self._distribution(obs)
-    noise = torch.stack([torch.randn((self.n, NU), generator=g, device=self.device) for g in self.generators])
+    noise = torch.stack([torch.randn((self.n, self.num_actions), generator=g, device=self.device) for g in self.generators])
     actions = dist.mean + dist.stddev * noise
     s, i = self.storage, self.storage.step
     for key, v in obs.items():
@@ -261,7 +265,7 @@ class BatchedPPO:
     s.actions[i], s.mean[i], s.std[i] = actions, dist.mean, dist.stddev
     s.values[i] = self._values(obs)
     s.actions_log_prob[i] = dist.log_prob(actions).sum(-1)
-    return actions.reshape(self.k * self.n, NU)
+    return actions.reshape(self.k * self.n, self.num_actions)
 
   @torch.no_grad()
   def process_env_step(self, rewards: torch.Tensor, dones: torch.Tensor, time_outs: torch.Tensor) -> None:

@@ -17,7 +17,7 @@ from typing import TypeVar
 import tyro
 
 from myodex_warp import distributed
-from myodex_warp.envs.config import EnvCfg, check_task_options
+from myodex_warp.envs.config import EnvCfg, check_task_options, env_cfg
 from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.sim.physics import PhysicsCfg, check_device
 from myodex_warp.tasks import registry
@@ -192,7 +192,7 @@ def paper_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
   12.5k iterations (51.2 M samples) is the paper's prior; the budget here is the same.
   """
   return TrainCfg(
-    env=EnvCfg(tasks=tuple(tasks), num_envs=32),
+    env=env_cfg(tasks=tuple(tasks), num_envs=32),
     ppo=PpoCfg(),
     runner=RunnerCfg(num_steps_per_env=128, max_iterations=12_500, save_interval=500),
   )
@@ -231,7 +231,7 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
     multiccd_njmax=960,
   )
   return TrainCfg(
-    env=EnvCfg(tasks=tuple(tasks), num_envs=4096, device="cuda", world_order="grouped", physics=physics),
+    env=env_cfg(tasks=tuple(tasks), num_envs=4096, device="cuda", world_order="grouped", physics=physics),
     ppo=PpoCfg(learning_rate=3e-4, schedule="adaptive", num_mini_batches=4),
     runner=RunnerCfg(num_steps_per_env=24, max_samples=51_200_000, save_interval=10),
   )
@@ -245,7 +245,7 @@ def cpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
   in 10 minutes with startup even at two thirds of that pace.
   """
   return TrainCfg(
-    env=EnvCfg(tasks=tuple(tasks), num_envs=32, device="cpu"),
+    env=env_cfg(tasks=tuple(tasks), num_envs=32, device="cpu"),
     ppo=PpoCfg(learning_rate=1e-3, schedule="adaptive", num_mini_batches=4),
     runner=RunnerCfg(num_steps_per_env=32, max_samples=100_000, save_interval=25),
   )
@@ -260,16 +260,30 @@ def parse_cli(
   tasks: Sequence[str], kind: str, argv: Sequence[str] | None = None, cfg_type: type[C] = TrainCfg, description: str = ""
 ) -> C:
   """Builds a training config from the command line: `--preset paper|gpu|cpu` picks the defaults (cpu),
-  every other field is a flag of `cfg_type` (`--env.num-envs 4096`, `--device cuda`)."""
+  every other field is a flag of `cfg_type` (`--env.num-envs 4096`, `--device cuda`).
+
+  The defaults of the environment are those of the family of the tasks the command line names (`--env.tasks`,
+  or the tasks of `--learners`; `tasks` without either): `--env.tasks adroit_pretrain14` trains with TCDM's task
+  definition (`envs.config.env_cfg`), and every field stays a flag over it."""
   pre = argparse.ArgumentParser(add_help=False)
   pre.add_argument("--preset", default="cpu")
   known, rest = pre.parse_known_args(argv)
   if known.preset not in PRESETS:
     raise unknown_value("preset", known.preset, PRESETS)
-  base = PRESETS[known.preset](tasks)
+  base = PRESETS[known.preset](named_tasks(rest) or tasks)
   base.kind = kind
   default = cfg_type(**{f: getattr(base, f) for f in TrainCfg.__dataclass_fields__})
   return tyro.cli(cfg_type, default=default, args=rest, description=description)
+
+
+def named_tasks(argv: Sequence[str]) -> tuple[str, ...]:
+  """The tasks a training command line names, whose family gives the environment's defaults: `--env.tasks`, else
+  the tasks of `--learners` (`task` or `task=prior`); empty when it names none."""
+  peek = argparse.ArgumentParser(add_help=False)
+  peek.add_argument("--env.tasks", dest="tasks", nargs="*", default=())
+  peek.add_argument("--learners", nargs="*", default=())
+  known, _ = peek.parse_known_args(argv)
+  return tuple(known.tasks) or tuple(entry.partition("=")[0] for entry in known.learners)
 
 
 def run_script(main: Callable[[Sequence[str] | None], object]) -> None:

@@ -90,7 +90,7 @@ def distill(cfg: DistillCfg) -> tuple[Path, list[float]]:
   first = sets[0][2]
   actor_cfg = {**first["actor_cfg"], "hidden_dims": list(cfg.hidden_dims)}
   obs_groups = {"actor": ["policy"]}
-  student = build_actor(TensorDict({"policy": obs[:1]}, batch_size=[1]), actor_cfg, obs_groups).to(obs.device)
+  student = build_actor(TensorDict({"policy": obs[:1]}, batch_size=[1]), actor_cfg, obs_groups, actions.shape[-1]).to(obs.device)
   student.train()
   student.update_normalization(TensorDict({"policy": obs}, batch_size=[len(obs)]))
   losses = [imitation_loss(student, obs, actions, cfg.batch_size)]

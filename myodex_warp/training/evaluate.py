@@ -34,24 +34,24 @@ from myodex_warp.training.runner import build_actor, check_sizes, env_cfg_from_i
 def load_policy(data: dict, env: MyoDexEnv, where: str) -> MLPModel:
   """The checkpoint's actor in eval mode; its deterministic output is the Gaussian's mean."""
   infos = data["infos"]
-  check_sizes(infos, env.obs_dims, where)
-  actor = build_actor(RslRlVecEnv(env).get_observations(), infos["actor_cfg"], infos["obs_groups"]).to(env.device)
+  check_sizes(infos, env.obs_dims, where, env.num_actions)
+  actor = build_actor(RslRlVecEnv(env).get_observations(), infos["actor_cfg"], infos["obs_groups"], env.num_actions).to(env.device)
   actor.load_state_dict(data["actor_state_dict"])
   return actor.eval()
 
 
 def run_episodes(env: MyoDexEnv, actor: MLPModel, stochastic: bool = False) -> dict[str, dict[str, float]]:
-  """Resets every world, runs `episode_length` steps; per-task metrics of the finished episodes.
+  """Resets every world, runs the longest episode's steps; per-task metrics of the finished episodes.
 
   The actions are the Gaussian's mean, or with `stochastic` samples from it drawn from torch's global random
   number generator (seed it with `torch.manual_seed` for a repeatable run).
   """
   # The adapter reports (and so clears) the episode metrics once every `log_interval` steps: once, at the end.
-  vec = RslRlVecEnv(env, log_interval=env.cfg.episode_length)
+  vec = RslRlVecEnv(env, log_interval=env.max_episode_length)
   obs = vec.reset()
   env.pop_metrics()
   with torch.inference_mode():
-    for _ in range(env.cfg.episode_length):
+    for _ in range(env.max_episode_length):
       obs, _, _, _ = vec.step(actor(obs, stochastic_output=stochastic))
   return vec.last_metrics
 

@@ -57,7 +57,7 @@ def load_prior(path: str | Path) -> Prior:
   data = load_checkpoint(path)
 
   def apply(runner: OnPolicyRunner, env: MyoDexEnv) -> None:
-    check_sizes(data["infos"], env.obs_dims, f"prior {path}")
+    check_sizes(data["infos"], env.obs_dims, f"prior {path}", env.num_actions)
     if "critic_state_dict" not in data:
       raise MyoDexError(f"prior {path} has no critic (a distilled student?); fine-tune from a PPO checkpoint")
     runner.alg.load(data, {"actor": True, "critic": True}, strict=True)

@@ -149,8 +149,8 @@ def learner_cfg(cfg: LearnersCfg, learner: Learner, group_dir: Path) -> TrainCfg
 class LearnerMetrics(EpisodeMetrics):
   """The environment's episode metrics per learner instead of per task (two learners may share a task)."""
 
-  def __init__(self, world_learner: torch.Tensor, episode_length: int, device):
-    super().__init__(world_learner.shape[0], int(world_learner.max()) + 1, episode_length, device)
+  def __init__(self, world_learner: torch.Tensor, success_frames: torch.Tensor, device):
+    super().__init__(world_learner.shape[0], int(world_learner.max()) + 1, success_frames, device)
     self.world_learner = world_learner
 
   def finish(self, done: torch.Tensor, task: torch.Tensor, nonfinite: torch.Tensor, counted: torch.Tensor | None = None) -> None:
@@ -242,7 +242,7 @@ def build_algorithm(cfg: TrainCfg, env: MyoDexEnv, seeds: list[int]) -> BatchedP
     # rsl-rl initialises its layers from torch's global stream; each learner's from its own seed.
     with torch.random.fork_rng(devices=[]):
       torch.manual_seed(seed)
-      models.append(template_models(env.obs, train_cfg["actor"], train_cfg["critic"], train_cfg["obs_groups"]))
+      models.append(template_models(env.obs, train_cfg["actor"], train_cfg["critic"], train_cfg["obs_groups"], env.num_actions))
   actor, critic = StackedModel(models[0][0], k, env.device), StackedModel(models[0][1], k, env.device)
   for i, (a, c) in enumerate(models):
     actor.load_state_dict(i, a.state_dict())
@@ -257,7 +257,7 @@ def _load_start(alg: BatchedPPO, env: MyoDexEnv, learners: list[Learner], run_di
     for i, learner in enumerate(learners):
       if learner.prior:
         data = priors[learner.prior]
-        check_sizes(data["infos"], env.obs_dims, f"prior {learner.prior}")
+        check_sizes(data["infos"], env.obs_dims, f"prior {learner.prior}", env.num_actions)
         if "critic_state_dict" not in data:
           raise MyoDexError(f"prior {learner.prior} has no critic (a distilled student?); fine-tune from a PPO checkpoint")
         alg.load(i, data, optimizer=False)
@@ -267,7 +267,7 @@ def _load_start(alg: BatchedPPO, env: MyoDexEnv, learners: list[Learner], run_di
   for i, learner in enumerate(learners):
     run_dir = run_dirs[learner.name]
     data = load_checkpoint(run_dir / f"model_{iteration}.pt")
-    check_sizes(data["infos"], env.obs_dims, str(run_dir))
+    check_sizes(data["infos"], env.obs_dims, str(run_dir), env.num_actions)
     alg.load(i, data, optimizer=True)
     if "generator_state" in data:
       alg.generators[i].set_state(data["generator_state"])
@@ -306,7 +306,7 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
     for message in short_buffers(env.scenes, env.world_task_np, cfg.env.physics):
       warnings.warn(message, stacklevel=2)
   world_learner = torch.arange(k, device=env.device).repeat_interleave(n)
-  env.metrics = LearnerMetrics(world_learner, cfg.env.episode_length, env.device)
+  env.metrics = LearnerMetrics(world_learner, env.metrics.success_frames, env.device)
   alg = build_algorithm(cfg, env, [learner_seed(cfg.seed, learner.task) for learner in learners])
   progress = _load_start(alg, env, learners, run_dirs, priors, resume)
   train_cfg = cfg_lib.rsl_rl_cfg(cfg)

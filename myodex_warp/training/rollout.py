@@ -2,7 +2,8 @@
 
 `run_rollout` is the scripting and debugging entry point behind `myodex rollout`, the USD export and the
 synergy recordings. A policy is `zero`, `random` (uniform in [-1, 1], seeded), a `.npy` file of actions
-(nstep, nworld, 45) or (nstep, 45), or a checkpoint (its deterministic actor).
+(nstep, nworld, nu) or (nstep, nu) (45 for the MyoHand, 30 for the Adroit), or a checkpoint (its deterministic
+actor).
 """
 
 from __future__ import annotations
@@ -14,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from myodex_warp.envs.config import EnvCfg
-from myodex_warp.envs.myodex_env import NU, MyoDexEnv
+from myodex_warp.envs.config import env_cfg
+from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.sim.physics import PhysicsCfg
 
@@ -28,13 +29,13 @@ def make_policy(env: MyoDexEnv, policy: str, actions: str | None = None, seed: i
   A checkpoint also sets `env`'s action mapping to the one it was trained with, and warns when the env's
   targets are not the ones it was trained on.
   """
-  n = env.num_envs
+  n, nu = env.num_envs, env.num_actions
   if actions is not None:
     stored = np.load(actions)
     if stored.ndim == 2:
       stored = np.broadcast_to(stored[:, None], (stored.shape[0], n, stored.shape[1]))
-    if stored.ndim != 3 or stored.shape[1:] != (n, NU):
-      raise MyoDexError(f"actions file {actions} has shape {stored.shape}; expected (nstep, {n}, {NU}) or (nstep, {NU})")
+    if stored.ndim != 3 or stored.shape[1:] != (n, nu):
+      raise MyoDexError(f"actions file {actions} has shape {stored.shape}; expected (nstep, {n}, {nu}) or (nstep, {nu})")
     frames = iter(torch.tensor(np.ascontiguousarray(stored), dtype=torch.float32, device=env.device))
 
     def replay(_obs):
@@ -45,10 +46,10 @@ def make_policy(env: MyoDexEnv, policy: str, actions: str | None = None, seed: i
 
     return replay
   if policy == "zero":
-    return lambda _obs: torch.zeros(n, NU, device=env.device)
+    return lambda _obs: torch.zeros(n, nu, device=env.device)
   if policy == "random":
     generator = torch.Generator(device=env.device).manual_seed(seed)
-    return lambda _obs: torch.rand(n, NU, generator=generator, device=env.device) * 2.0 - 1.0
+    return lambda _obs: torch.rand(n, nu, generator=generator, device=env.device) * 2.0 - 1.0
   if Path(policy).suffix == ".pt":
     from tensordict import TensorDict
 
@@ -110,11 +111,11 @@ def run_rollout(env: MyoDexEnv, policy: Policy, steps: int) -> Recording:
 def first_episodes(env: MyoDexEnv, policy: Policy) -> list[np.ndarray]:
   """Each world's muscle activations over its first episode from a reset: one `act: (T, na)` per world.
 
-  T is `episode_length` unless the episode terminated early (object lost, or physics that blew up): then the
+  T is the task's episode length unless the episode terminated early (object lost, or physics that blew up): then the
   activations stop at that step, since what follows belongs to the next episode.
   """
   env.reset()
-  rec = run_rollout(env, policy, env.cfg.episode_length)
+  rec = run_rollout(env, policy, env.max_episode_length)
   act, done = np.stack(rec.act), np.stack(rec.done)  # (T, nworld, na), (T, nworld)
   # Every episode is done by its last step (time out), so argmax finds the first done step of each world.
   ends = done.argmax(axis=0) + 1
@@ -132,8 +133,9 @@ class RolloutEnvArgs:
   physics: str = "auto"
   """auto, warp or mujoco."""
   seed: int = 0
-  targets: str = "reachable"
-  """`reachable` or `myosuite` (EnvCfg.targets)."""
+  targets: str = ""
+  """`reachable` or `myosuite` for the MyoDM tasks (EnvCfg.targets), `tcdm` for the Adroit tasks; empty: the
+  family's default (`reachable`, `tcdm`)."""
   cache_dir: str | None = None
 
 
@@ -146,12 +148,13 @@ class RolloutArgs(RolloutEnvArgs):
   policy: str = "zero"
   """zero, random, or a checkpoint (.pt)."""
   actions: str | None = None
-  """A .npy file of actions (nstep, num_envs, 45) or (nstep, 45), replayed instead of a policy."""
+  """A .npy file of actions (nstep, num_envs, nu) or (nstep, nu), replayed instead of a policy."""
 
 
 def rollout_env(args: RolloutEnvArgs, num_envs: int) -> MyoDexEnv:
   """The environment of `args` with `num_envs` worlds."""
-  cfg = EnvCfg(tasks=(args.task,), num_envs=num_envs, device=args.device, seed=args.seed, targets=args.targets, cache_dir=args.cache_dir, physics=PhysicsCfg(backend=args.physics))
+  targets = {"targets": args.targets} if args.targets else {}
+  cfg = env_cfg(tasks=(args.task,), num_envs=num_envs, device=args.device, seed=args.seed, cache_dir=args.cache_dir, physics=PhysicsCfg(backend=args.physics), **targets)
   return MyoDexEnv(cfg)
 
 

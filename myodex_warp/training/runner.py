@@ -69,7 +69,7 @@ from torch.utils.tensorboard import SummaryWriter
 
 from myodex_warp.distributed import Processes
 from myodex_warp.envs.config import EnvCfg
-from myodex_warp.envs.myodex_env import NU, MyoDexEnv
+from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.envs.rsl_rl import RslRlVecEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.figures import save_figure
@@ -176,7 +176,7 @@ def load_checkpoint(path: str | Path) -> dict:
   return data
 
 
-def check_sizes(infos: dict, obs_dims: dict[str, int], where: str) -> None:
+def check_sizes(infos: dict, obs_dims: dict[str, int], where: str, num_actions: int) -> None:
   """Raises MyoDexError when a checkpoint's observation or action sizes differ from the environment's."""
   for group, size in infos["obs_dims"].items():
     if obs_dims.get(group) != size:
@@ -184,14 +184,14 @@ def check_sizes(infos: dict, obs_dims: dict[str, int], where: str) -> None:
         f"{where}: the checkpoint's {group!r} observation has size {size} but the environment's has {obs_dims.get(group)}; "
         "use the observation settings (env.observations) the checkpoint was trained with"
       )
-  if infos["num_actions"] != NU:
-    raise MyoDexError(f"{where}: the checkpoint has {infos['num_actions']} actions but the environment has {NU}")
+  if infos["num_actions"] != num_actions:
+    raise MyoDexError(f"{where}: the checkpoint has {infos['num_actions']} actions but the environment has {num_actions}")
 
 
-def build_actor(obs: TensorDict, actor_cfg: dict, obs_groups: dict[str, list[str]]) -> MLPModel:
+def build_actor(obs: TensorDict, actor_cfg: dict, obs_groups: dict[str, list[str]], num_actions: int) -> MLPModel:
   """The actor network described by a checkpoint's `actor_cfg` (rsl-rl's `actor` section)."""
   cls, kwargs = resolve_class(actor_cfg)
-  return cls(obs, obs_groups, "actor", NU, **kwargs)
+  return cls(obs, obs_groups, "actor", num_actions, **kwargs)
 
 
 def checkpoint_infos(cfg: TrainCfg, env: MyoDexEnv, progress: Progress, actor_cfg: dict, obs_groups: dict) -> dict:
@@ -200,7 +200,7 @@ def checkpoint_infos(cfg: TrainCfg, env: MyoDexEnv, progress: Progress, actor_cf
     "kind": cfg.kind,
     "tasks": list(env.task_names),
     "obs_dims": env.obs_dims,
-    "num_actions": NU,
+    "num_actions": env.num_actions,
     "actor_cfg": actor_cfg,
     "obs_groups": obs_groups,
     "env": dataclasses.asdict(cfg.env),
@@ -529,7 +529,7 @@ def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None 
   progress = Progress()
   if resume_from is not None:
     data = load_checkpoint(resume_from)
-    check_sizes(data["infos"], env.obs_dims, str(resume_from))
+    check_sizes(data["infos"], env.obs_dims, str(resume_from), env.num_actions)
     runner.load(str(resume_from), map_location=str(env.device))
     progress = Progress(**{k: data["infos"][k] for k in ("iteration", "samples", "wall_time")})
     if processes.main:
