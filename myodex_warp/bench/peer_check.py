@@ -490,7 +490,8 @@ def main(args: PeerCheckArgs) -> dict:
     raise unknown_value("targets", args.targets, TARGETS)
   if args.steps < 1 or not args.seeds:
     raise MyoDexError(f"peer-check needs --steps >= 1 and at least one seed, got --steps {args.steps} --seeds {list(args.seeds)}")
-  registry.resolve(args.tasks)
+  if registry.family_of(registry.resolve(args.tasks)) != "myodm":
+    raise MyoDexError(f"peer-check compares the env with MyoSuite's TrackEnv, which runs MyoDM's tasks only, not {list(args.tasks)}")
   python = peer_venv.ensure_venv(args.cache_dir)
   versions = _versions()
   if args.measure_drift:

@@ -8,6 +8,9 @@ contact model the worlds step with. The motion-capture poses may press the hand 
 these counts err on the high side of what a physical grasp reaches. Early in training a policy touches far
 less, so buffers too small for the grasps overflow only once it has learned them, late in a run; training
 checks them before its first iteration instead (`short_buffers`).
+
+TCDM's trajectories hold no pose of the hand, so an Adroit task counts its start state alone, PGDM's pre-grasp
+(the hand at the object): a lower bound of what its grasps need.
 """
 
 from __future__ import annotations
@@ -27,13 +30,14 @@ from myodex_warp.sim.scene import TaskScene
 
 
 def reference_counts(scene: TaskScene, multiccd: bool, ccd_iterations: int | None) -> dict:
-  """The most contacts and constraint rows over the frames of the reference of `scene`, and the frame of the most rows."""
+  """The most contacts and constraint rows over the frames of the reference of `scene` (its start state where the
+  reference holds no hand pose), and the frame of the most rows."""
   # A copy keeps the scene's model as MyoSuite defines it.
   model = copy.copy(scene.model)
   set_options(model, ccd_iterations, multiccd)
   data = mujoco.MjData(model)
   ncon, nefc = [], []
-  for qpos in scene.reference_qpos:
+  for qpos in scene.reference_qpos if scene.reference_qpos is not None else scene.qpos_init[None]:
     data.qpos[:] = qpos
     mujoco.mj_forward(model, data)
     ncon.append(data.ncon)

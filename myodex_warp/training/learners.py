@@ -88,7 +88,8 @@ class Learner:
 
   @property
   def name(self) -> str:
-    return f"{self.kind}_{self.task}"
+    """`<kind>_<task>`, the learner's run directory; a family's `/` (`adroit/cup-drink1`) becomes `_`."""
+    return f"{self.kind}_{self.task.replace('/', '_')}"
 
 
 def parse_learners(entries: tuple[str, ...]) -> list[Learner]:

@@ -87,7 +87,7 @@ def check_multiccd_objects(cfg: PhysicsCfg) -> None:
   several contacts per pair to size)."""
   from myodex_warp.tasks import registry
 
-  known = registry.objects(registry.all_tasks())
+  known = registry.objects(t for family in registry.families() for t in registry.all_tasks(family))
   unknown = [o for o in cfg.multiccd_objects if o not in known]
   if unknown:
     raise MyoDexError(f"multiccd_objects names unknown objects {unknown}; accepted: {', '.join(sorted(known))}")
