@@ -206,3 +206,19 @@ def test_concurrent_groups_keep_their_order_with_the_env():
   for group, index in zip(concurrent.groups, concurrent._index):
     for name in ("qpos", "act", "xipos"):
       assert torch.equal(getattr(concurrent, name)[index], getattr(group, name)), name
+
+
+def test_adroit_steps_do_not_synchronise_with_the_host():
+  """The Adroit tasks' terms (per-task episode lengths, the held-position success, the hand points) and the bias
+  compensation inside the captured graph keep a step free of host synchronisation."""
+  from myodex_warp.envs.config import env_cfg
+
+  env = MyoDexEnv(env_cfg(tasks=("adroit_pretrain14",), num_envs=64, device="cuda", episode_length=3))
+  generator = torch.Generator(device="cuda").manual_seed(0)
+  actions = torch.rand(8, env.num_envs, env.num_actions, device="cuda", generator=generator) * 2 - 1
+  env.step(actions[0])
+  with no_host_sync():
+    for a in actions[1:]:
+      env.step(a)
+  torch.cuda.synchronize()
+  assert torch.isfinite(env.obs["policy"]).all() and env.metrics.pop(env.task_names)
