@@ -16,6 +16,7 @@ import torch
 
 from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp import math as mdp_math
+from myodex_warp.sim.robots import MYOHAND
 from myodex_warp.sim.scene import TaskScene
 
 
@@ -198,6 +199,10 @@ def where_context(mask: torch.Tensor, a: StepContext, b: StepContext) -> StepCon
     # Fields that are one object in both (the task indices, the table, an absent field) need no selection.
     fields[f.name] = x if x is y else torch.where(mask.view(-1, *(1,) * (x.dim() - 1)), x, y)
   return StepContext(**fields)
+
+
+OBJECT_SLIDES = slice(MYOHAND.nrobot, MYOHAND.nrobot + 3)
+"""The object's three slides in the qpos of a MyoDM scene; `object_slides` gives those of any batch."""
 
 
 def object_slides(ctx: StepContext) -> slice:
