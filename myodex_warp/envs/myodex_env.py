@@ -130,7 +130,8 @@ class MyoDexEnv:
     self.step_count = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
     self.episode_length = self.table.episode_length[self.world_task]
     """(nworld,) each world's episode length in control steps."""
-    self.metrics = EpisodeMetrics(self.num_envs, len(self.scenes), self.table.success_frames[self.world_task].float(), self.device)
+    frames = self.table.success_frames[self.world_task].float()
+    self.metrics = EpisodeMetrics(self.num_envs, len(self.scenes), frames, self.device, self.table.hold_last)
     self.nonfinite_total = torch.zeros((), device=self.device)
     self._generator = torch.Generator(device=self.device)
     self._generator.manual_seed(cfg.seed)

@@ -115,7 +115,7 @@ class StepContext:
     hand_obj_dist: (nworld,) ‖obj_pos − wrist_pos‖.
     lift_z: (nworld,) the world's lift-bonus height.
     finite: (nworld,) bool, whether qpos, qvel and act are all finite.
-    hand_points: (nworld, P, 3) COMs of the robot's `point_bodies`, or None for a robot without.
+    hand_points: (nworld, P, 3) COMs of the robot's `point_bodies` (P = 0 for a robot without).
   """
 
   qpos: torch.Tensor
@@ -136,7 +136,7 @@ class StepContext:
   lift_z: torch.Tensor
   finite: torch.Tensor
   table: TaskTable
-  hand_points: torch.Tensor | None = None
+  hand_points: torch.Tensor
 
 
 def step_context(
@@ -156,7 +156,7 @@ def step_context(
 
   Args:
     xipos: (nworld, nbody, 3) and ximat: (nworld, nbody, 3, 3), the kinematics of `qpos`.
-    point_bodies: (P,) ids of the bodies `hand_points` holds, or None.
+    point_bodies: (P,) ids of the bodies `hand_points` holds, or None for none.
   """
   frame = table.frame(task, step)
   target = table.object[task, frame]
@@ -187,7 +187,8 @@ def step_context(
     lift_z=table.lift_z[task],
     finite=torch.isfinite(state).all(-1),
     table=table,
-    hand_points=None if point_bodies is None else xipos[:, point_bodies].to(torch.float32, copy=True),
+    # Without point bodies an empty view, which costs no operation and holds nothing a later step overwrites.
+    hand_points=xipos[:, :0] if point_bodies is None else xipos[:, point_bodies].to(torch.float32, copy=True),
   )
 
 
@@ -196,7 +197,7 @@ def where_context(mask: torch.Tensor, a: StepContext, b: StepContext) -> StepCon
   fields = {}
   for f in dataclasses.fields(StepContext):
     x, y = getattr(a, f.name), getattr(b, f.name)
-    # Fields that are one object in both (the task indices, the table, an absent field) need no selection.
+    # Fields that are one object in both (the task indices, the table) need no selection.
     fields[f.name] = x if x is y else torch.where(mask.view(-1, *(1,) * (x.dim() - 1)), x, y)
   return StepContext(**fields)
 

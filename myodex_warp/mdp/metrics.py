@@ -33,10 +33,11 @@ class EpisodeMetrics:
 
   _FIELDS = ("episodes", "success", "error", "orientation", "solved", "length", "nonfinite")
 
-  def __init__(self, nworld: int, ntask: int, success_frames: int | torch.Tensor, device: str):
-    """`success_frames`: the frames S is the share of, one number or (nworld,) per world (the episode length
-    L, or TCDM's F − 1)."""
-    self.success_frames = success_frames
+  def __init__(self, nworld: int, ntask: int, episode_length: int | torch.Tensor, device: str, hold_last: bool = False):
+    """`episode_length`: the frames S is the share of, one number or (nworld,) per world: the episode length L,
+    or with `hold_last` (TCDM's `obj_success`, `TaskTable.hold_last`) the trajectory's F − 1."""
+    self.success_frames = episode_length
+    self.hold_last = hold_last
     # The running sums are rows of one tensor and the totals one tensor so that a step clears and closes
     # them in one operation each.
     self._sums = torch.zeros(4, nworld, device=device)
@@ -49,7 +50,7 @@ class EpisodeMetrics:
     """Adds this step's errors of the worlds whose state is finite (`valid`, (nworld,) bool)."""
     w = valid.float()
     hit = (ctx.pos_err < SUCCESS_RADIUS).float()
-    if ctx.table.hold_last:
+    if self.hold_last:
       # TCDM's tracker keeps its F - 1 frames: the steps of a longer episode after them do not count.
       hit = hit * (ctx.step <= ctx.table.success_frames[ctx.task]).float()
       self._held = held_hits(ctx)

@@ -150,8 +150,8 @@ def learner_cfg(cfg: LearnersCfg, learner: Learner, group_dir: Path) -> TrainCfg
 class LearnerMetrics(EpisodeMetrics):
   """The environment's episode metrics per learner instead of per task (two learners may share a task)."""
 
-  def __init__(self, world_learner: torch.Tensor, success_frames: torch.Tensor, device):
-    super().__init__(world_learner.shape[0], int(world_learner.max()) + 1, success_frames, device)
+  def __init__(self, world_learner: torch.Tensor, success_frames: torch.Tensor, device, hold_last: bool):
+    super().__init__(world_learner.shape[0], int(world_learner.max()) + 1, success_frames, device, hold_last)
     self.world_learner = world_learner
 
   def finish(self, done: torch.Tensor, task: torch.Tensor, nonfinite: torch.Tensor, counted: torch.Tensor | None = None) -> None:
@@ -307,7 +307,7 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
     for message in short_buffers(env.scenes, env.world_task_np, cfg.env.physics):
       warnings.warn(message, stacklevel=2)
   world_learner = torch.arange(k, device=env.device).repeat_interleave(n)
-  env.metrics = LearnerMetrics(world_learner, env.metrics.success_frames, env.device)
+  env.metrics = LearnerMetrics(world_learner, env.metrics.success_frames, env.device, env.metrics.hold_last)
   alg = build_algorithm(cfg, env, [learner_seed(cfg.seed, learner.task) for learner in learners])
   progress = _load_start(alg, env, learners, run_dirs, priors, resume)
   train_cfg = cfg_lib.rsl_rl_cfg(cfg)
