@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import os
 
 import pytest
 import torch
@@ -261,7 +262,8 @@ def test_a_group_resumes_and_a_learner_resumes_alone(runs, group):
   resumed = learners_lib.train_learners(dataclasses.replace(_cfg(runs, "group", ()), resume=str(group.group_dir), runner=RunnerCfg(max_iterations=ITERATIONS + 1)))
   for run_dir in resumed.run_dirs.values():
     assert [r["iteration"] for r in runner_lib.read_jsonl(run_dir / "metrics.jsonl")] == [1, 2, 3]
-    assert json.loads((run_dir / "versions.json").read_text())["resumes"][0]["iteration"] == ITERATIONS
+    resume = json.loads((run_dir / "versions.json").read_text())["resumes"][0]
+    assert resume["iteration"] == ITERATIONS and resume["hardware"].endswith(f", {os.cpu_count()} cores")
   learner_dir = resumed.run_dirs["expert_airplane-fly1"]
   result = runner_lib.train(TrainCfg(resume=str(learner_dir), runner=RunnerCfg(max_iterations=ITERATIONS + 2)))
   assert result.progress.iteration == ITERATIONS + 2

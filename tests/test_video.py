@@ -79,8 +79,8 @@ def test_render_command_writes_a_gif_of_a_checkpoint_and_mp4_encodes(prior, tmp_
   args = ["render", "--task", "cup-drink1,airplane-fly1", "--checkpoint", str(prior.checkpoint), "--worlds", "2", "--steps", "3"]
   assert cli.main([*args, "--view.width", "48", "--view.height", "40", "--gif", "--out", str(out)]) == 0
   gif = Image.open(tmp_path / "clip.gif")
-  # Two worlds side by side.
-  assert gif.n_frames == 3 and gif.size == (96, 40)
+  # Two worlds side by side, in real time by default: a frame a 0.02 s control step.
+  assert gif.n_frames == 3 and gif.size == (96, 40) and gif.info["duration"] == 20
   frames = np.stack([np.asarray(gif.convert("RGB"))] * 2)
   frames[1] = 255 - frames[1]
   (tmp_path / "two.mp4").write_bytes(encode(frames, ".mp4", fps=50.0))

@@ -29,6 +29,7 @@ import json
 import math
 import os
 import platform
+import re
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -214,7 +215,9 @@ class EnvTimer:
       p.step = physics_step
     if args.profile_steps > 0 and self.device.startswith("cuda"):
       self.env.reset()
-      path = Path(args.out).with_name(f"{Path(args.out).stem}_profile_{self.tasks}_{n}.txt")
+      # Task names may hold a family's slash (adroit/cup-drink1), which must not make a folder of the name.
+      tasks = re.sub(r"[^A-Za-z0-9._-]+", "_", self.tasks)
+      path = Path(args.out).with_name(f"{Path(args.out).stem}_profile_{tasks}_{n}.txt")
       row["profile"] = profile_kernels(self.env, self.actions[: args.profile_steps], path)
     if self.device.startswith("cuda"):
       import warp as wp

@@ -71,10 +71,11 @@ class RenderArgs(RecordedArgs):
   """Output file: .mp4 or .gif."""
   gif: bool = False
   """Write an animated GIF (the output's suffix becomes .gif)."""
-  fps: float = 50.0
-  """Frames a second of the file; 50 plays the 0.02 s control steps in real time."""
+  fps: float = 0.0
+  """Frames a second of the file; 0 plays the drawn control steps in real time (50 for MyoDM's 0.02 s control
+  step, 25 for the Adroit's 0.04 s, divided by `stride`)."""
   stride: int = 1
-  """Draw every stride-th control step (a smaller GIF: 2 halves it, at fps 25 still in real time)."""
+  """Draw every stride-th control step (a smaller GIF: 2 halves it, still in real time at the default fps)."""
   view: ViewCfg = field(default_factory=ViewCfg)
 
 
@@ -235,14 +236,14 @@ def main(args: RenderArgs) -> dict:
   out = Path(args.out).with_suffix(".gif") if args.gif else Path(args.out)
   if out.suffix not in EXTENSIONS:
     raise MyoDexError(f"--out {args.out!r} must end in one of {', '.join(EXTENSIONS)} (or pass --gif)")
-  if args.stride < 1 or args.fps <= 0:
-    raise MyoDexError(f"--stride must be at least 1 and --fps positive, got {args.stride} and {args.fps}")
+  if args.stride < 1 or args.fps < 0:
+    raise MyoDexError(f"--stride must be at least 1 and --fps positive (0: real time), got {args.stride} and {args.fps}")
   if min(args.view.width, args.view.height) < 16:
     raise MyoDexError(f"--view.width and --view.height must be at least 16 pixels, got {args.view.width}x{args.view.height}")
   recorded = record(args)
   frames = render_frames(recorded, args.view, args.stride)
   out.parent.mkdir(parents=True, exist_ok=True)
-  data = encode(frames, out.suffix, args.fps)
+  data = encode(frames, out.suffix, args.fps or recorded.fps / args.stride)
   atomic_write(out, lambda f: f.write(data))
   success = float(np.mean(recorded.arrays["pos_err"] < SUCCESS_RADIUS))
   print(f"wrote {out}: {len(frames)} frames of {frames.shape[2]}x{frames.shape[1]}, {recorded.env.num_envs} worlds, steps within 1 cm {success:.2f}")

@@ -273,7 +273,7 @@ def _load_start(alg: BatchedPPO, env: MyoDexEnv, learners: list[Learner], run_di
     if "generator_state" in data:
       alg.generators[i].set_state(data["generator_state"])
     _truncate_metrics(run_dir / METRICS, iteration)
-    _record_resume(run_dir, iteration)
+    _record_resume(run_dir, iteration, str(env.device))
   print(f"resuming {group_dir} at iteration {iteration}")
   return Progress(**{key: data["infos"][key] for key in ("iteration", "samples", "wall_time")})
 
