@@ -1,0 +1,77 @@
+"""How far the MyoHand's wrist trails its reference when the arm mount's servos are given the reference arm pose.
+
+For each task (MuJoCo C, from the pre-grasp, muscles off, arm controls = the reference's next frame), the mean and
+the largest distance over the episode between the lunate's COM and where the reference frame puts it, for
+MyoSuite's model and for a lighter mount: the hidden skin mesh of the body (`geom "body"`, 77 kg at the default
+density) massless and every body of the mount's subtree gravity-compensated (`gravcomp` 1). Neither is an option
+of the environment; this measures whether such a mount would be worth one.
+
+    python scripts/arm_mount_lag.py --tasks pretrain14
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import mujoco
+import numpy as np
+
+from myodex_warp.sim.physics import PhysicsCfg
+from myodex_warp.sim.robots import MYOHAND
+from myodex_warp.sim.scene import load_task, scene_path
+from myodex_warp.tasks import registry
+
+
+def compile_mount(obj: str, light: bool) -> mujoco.MjModel:
+  """The task's scene as MyoSuite builds it, or with the lighter mount described above."""
+  spec = mujoco.MjSpec.from_file(str(scene_path(obj)))
+  if light:
+    spec.geom("body").mass = 0.0
+    mount = next(b for b in spec.worldbody.bodies if any(j.name == "ARTx" for j in b.joints))
+    for body in [mount, *mount.find_all(mujoco.mjtObj.mjOBJ_BODY)]:
+      body.gravcomp = 1.0
+  return spec.compile()
+
+
+def wrist_lag(task: registry.TaskSpec, light: bool, steps: int = 74) -> tuple[float, float]:
+  """Mean and largest lunate distance (m) from its reference position over `steps` control steps."""
+  scene = load_task(task)
+  frames = scene.reference_qpos
+  model = compile_mount(task.object, light)
+  wrist = model.body(MYOHAND.palm_body).id
+  reference = mujoco.MjData(model)
+  data = mujoco.MjData(model)
+  data.qpos[:] = scene.qpos_init
+  mujoco.mj_forward(model, data)
+  lags = []
+  for t in range(steps):
+    frame = frames[min(t + 1, len(frames) - 1)]
+    reference.qpos[:] = frame
+    mujoco.mj_kinematics(model, reference)
+    data.ctrl[: MYOHAND.narm] = frame[: MYOHAND.narm]
+    data.ctrl[MYOHAND.narm :] = 0.0
+    for _ in range(PhysicsCfg().nsubstep):
+      mujoco.mj_step(model, data)
+    lags.append(float(np.linalg.norm(data.xipos[wrist] - reference.xipos[wrist])))
+  return float(np.mean(lags)), float(np.max(lags))
+
+
+def main() -> None:
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--tasks", nargs="*", default=["pretrain14"])
+  parser.add_argument("--json", default="")
+  args = parser.parse_args()
+  rows = {}
+  print(f"{'task':22s} {'MyoSuite mean / max (cm)':>26s} {'light mount mean / max (cm)':>29s}")
+  for task in registry.resolve(tuple(args.tasks)):
+    (m0, x0), (m1, x1) = wrist_lag(task, False), wrist_lag(task, True)
+    rows[task.name] = {"myosuite": [m0, x0], "light": [m1, x1]}
+    print(f"{task.name:22s} {100 * m0:15.1f} / {100 * x0:5.1f} {100 * m1:18.1f} / {100 * x1:5.1f}")
+  if args.json:
+    with open(args.json, "w") as f:
+      json.dump(rows, f, indent=1)
+
+
+if __name__ == "__main__":
+  main()
