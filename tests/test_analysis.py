@@ -397,6 +397,8 @@ def test_study_rows_name_the_flags_over_the_preset_and_the_latest_evaluation(tmp
 
   cfg = gpu_preset(("cup-drink1",))
   cfg.env.reference_starts, cfg.env.actions.arm, cfg.ppo.gamma = 0.5, "residual", 0.99
+  # Booleans are flags as tyro spells them, the preset's False turned on and its True turned off.
+  cfg.env.physics.multiccd, cfg.env.physics.graph = True, False
   cfg.runner.run_name, cfg.device = "rsi", "cuda"
   config = dataclasses.asdict(cfg)
   early = _eval("prior", "rsi", {"cup-drink1": _task(0.4)})
@@ -412,12 +414,20 @@ def test_study_rows_name_the_flags_over_the_preset_and_the_latest_evaluation(tmp
   rows = json.loads(out.with_suffix(".json").read_text())
   assert [r["run"] for r in rows] == ["rsi", "old"]
   assert rows[0]["preset"] == "gpu"
-  assert rows[0]["flags"] == ["--env.reference-starts 0.5", "--env.actions.arm residual", "--ppo.gamma 0.99", "--device cuda"]
+  assert rows[0]["flags"] == [
+    "--env.reference-starts 0.5",
+    "--env.physics.multiccd",
+    "--env.physics.no-graph",
+    "--env.actions.arm residual",
+    "--ppo.gamma 0.99",
+    "--device cuda",
+  ]
   assert (rows[0]["samples"], rows[0]["minutes"], rows[0]["hardware"]) == (393216, 2.0, "NVIDIA H100 80GB HBM3")
   assert rows[0]["eval"]["samples"] == 393216 and rows[0]["eval"]["mean"]["success"] == 0.85
   assert (rows[1]["preset"], rows[1]["flags"], rows[1]["eval"]) == ("gpu", [], None)
   md = out.with_suffix(".md").read_text()
-  assert "| rsi | `--preset gpu --env.reference-starts 0.5 --env.actions.arm residual --ppo.gamma 0.99 --device cuda` |" in md
+  flags = "--env.reference-starts 0.5 --env.physics.multiccd --env.physics.no-graph --env.actions.arm residual --ppo.gamma 0.99 --device cuda"
+  assert f"| rsi | `--preset gpu {flags}` |" in md
   assert "| NVIDIA H100 80GB HBM3 | 393.2k | 2.0 | 0.850 | 5.0 | 0.10 | 1/1 |" in md
   assert "| cup-drink1 | 0.85 / 5 / 0.10 | — |" in md
   assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -230,7 +230,8 @@ def test_each_learner_writes_a_single_task_run(group):
     assert set(records[-1]["tasks"]) <= {task}
     saved = runner_lib.from_dict(TrainCfg, json.loads((run_dir / "config.json").read_text()))
     assert saved.env.tasks == (task,) and saved.kind == data["infos"]["kind"]
-    assert "git" in json.loads((run_dir / "versions.json").read_text())
+    recorded = json.loads((run_dir / "versions.json").read_text())
+    assert "git" in recorded and recorded["hardware"].endswith(f", {os.cpu_count()} cores")
     assert (run_dir / "model_1.pt").is_file() and (run_dir / "curve.png").is_file()
 
 

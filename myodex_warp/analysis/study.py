@@ -22,7 +22,7 @@ from pathlib import Path
 from matplotlib.figure import Figure
 
 from myodex_warp.analysis.report import MISSING, find_run_files, load_eval, markdown_table, si
-from myodex_warp.errors import MyoDexError
+from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.figures import save_figure
 from myodex_warp.files import atomic_write_text
 from myodex_warp.training import config as cfg_lib
@@ -46,10 +46,14 @@ def _flat(tree: dict, prefix: str = "") -> dict[str, object]:
   return out
 
 
-def _flag_value(value: object) -> str:
-  if isinstance(value, (tuple, list)):
-    return " ".join(str(v) for v in value)
-  return str(value)
+def _flag(key: str, value: object) -> str:
+  """The command-line flag that sets config field `key` (dotted) to `value`, as tyro spells it: a boolean is
+  `--a.b` or `--a.no-b`, a tuple its values one after another."""
+  *parents, name = key.replace("_", "-").split(".")
+  if isinstance(value, bool):
+    return "--" + ".".join([*parents, name if value else f"no-{name}"])
+  shown = " ".join(str(v) for v in value) if isinstance(value, tuple) else str(value)
+  return f"--{'.'.join([*parents, name])} {shown}"
 
 
 def recipe_flags(config: dict) -> tuple[str, list[str]]:
@@ -64,11 +68,11 @@ def recipe_flags(config: dict) -> tuple[str, list[str]]:
   def changes(name: str) -> list[str]:
     base = presets[name]
     keys = [k for k in flat if k not in _BOOKKEEPING and k in base and base[k] != flat[k]]
-    return [f"--{k.replace('_', '-')} {_flag_value(flat[k])}" for k in keys]
+    return [_flag(k, flat[k]) for k in keys]
 
   name = config.get("preset") or min(presets, key=lambda n: len(changes(n)))
   if name not in presets:
-    raise MyoDexError(f"config records preset {name!r}; known: {', '.join(presets)}")
+    raise unknown_value("preset", name, presets)
   return name, changes(name)
 
 
@@ -188,11 +192,12 @@ def plot(runs: Sequence[StudyRun], path: Path) -> Path:
     records = [r for r in run.metrics if r.get("mean_success") is not None]
     samples = [r["samples"] for r in records]
     minutes = [r["wall_time"] / 60.0 for r in records]
-    for row, key, scale in ((0, "mean_success", 1.0), (1, "mean_error", 1000.0)):
-      values = [scale * r[key] for r in records]
+    # Training logs `mean_<metric>`, an evaluation `mean.<metric>`; errors are drawn in mm.
+    for row, metric, scale in ((0, "success", 1.0), (1, "error", 1000.0)):
+      values = [scale * r[f"mean_{metric}"] for r in records]
       axes[row, 0].plot(samples, values, color=color, alpha=0.6, label=f"{run.name} (training)")
       axes[row, 1].plot(minutes, values, color=color, alpha=0.6)
-      evaluated = [(d["samples"], scale * d["mean"]["success" if row == 0 else "error"]) for d in run.evals]
+      evaluated = [(d["samples"], scale * d["mean"][metric]) for d in run.evals]
       if evaluated:
         xs, ys = zip(*evaluated)
         axes[row, 0].plot(xs, ys, "o", color=color, label=f"{run.name} (eval)")

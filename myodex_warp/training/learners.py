@@ -221,9 +221,9 @@ def _check_unused(group_dir: Path, learners: list[Learner]) -> None:
     raise MyoDexError(f"run directories {taken} already hold runs; pass --resume {group_dir} or another --runner.run-name")
 
 
-def _start_dirs(cfg: LearnersCfg, learners: list[Learner], cfgs: list[TrainCfg], group_dir: Path) -> None:
-  """Writes the group's and every learner's config.json and versions.json."""
-  recorded = json.dumps(versions(cfg.env.device), indent=2)
+def _start_dirs(cfg: LearnersCfg, learners: list[Learner], cfgs: list[TrainCfg], group_dir: Path, device: str) -> None:
+  """Writes the group's and every learner's config.json and versions.json (with the hardware of `device`)."""
+  recorded = json.dumps(versions(device), indent=2)
   atomic_write_text(group_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2))
   atomic_write_text(group_dir / "versions.json", recorded)
   for learner, learner_c in zip(learners, cfgs):
@@ -273,7 +273,7 @@ def _load_start(alg: BatchedPPO, env: MyoDexEnv, learners: list[Learner], run_di
     if "generator_state" in data:
       alg.generators[i].set_state(data["generator_state"])
     _truncate_metrics(run_dir / METRICS, iteration)
-    _record_resume(run_dir, iteration, str(env.device))
+    _record_resume(run_dir, iteration, env.cfg.device)
   print(f"resuming {group_dir} at iteration {iteration}")
   return Progress(**{key: data["infos"][key] for key in ("iteration", "samples", "wall_time")})
 
@@ -298,7 +298,7 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
   run_dirs = {learner.name: group_dir / learner.name for learner in learners}
   cfgs = [learner_cfg(cfg, learner, group_dir) for learner in learners]
   if not resume:
-    _start_dirs(cfg, learners, cfgs, group_dir)
+    _start_dirs(cfg, learners, cfgs, group_dir, env_cfg.device)
   locks = [_claim(run_dirs[learner.name]) for learner in learners]
 
   k, n, steps = len(learners), cfg.env.num_envs, cfg.runner.num_steps_per_env
