@@ -392,3 +392,15 @@ def test_resting_object_is_above_its_target_as_in_myosuite(task, com_above_mm):
   init = np.asarray(scene.reference.object_init)[:3]
   np.testing.assert_allclose(data.xpos[scene.object_body] - init, [0.0, 0.0, 0.035], atol=1e-9)
   assert 1000 * (data.xipos[scene.object_body][2] - init[2]) == pytest.approx(com_above_mm, abs=0.05)
+
+
+def test_object_approach_is_a_wide_kernel_of_the_position_error():
+  """exp(-5 ‖Δp‖) at 0, 10 and 30 cm (1, e^-0.5, e^-1.5), and a weight that adds it to MyoSuite's sum."""
+  ctx = SimpleNamespace(pos_err=torch.tensor([0.0, 0.1, 0.3]))
+  np.testing.assert_allclose(rewards.object_approach(ctx).numpy(), [1.0, 0.60653066, 0.22313016], rtol=1e-6)
+  cfg = rewards.RewardCfg()
+  assert cfg.weights["object_approach"] == 0.0
+  cfg.weights["object_approach"] = 2.0
+  cfg.weights = {k: w for k, w in cfg.weights.items() if k == "object_approach"}
+  total, terms = rewards.compute_rewards(cfg, ctx, torch.zeros(3, dtype=torch.bool))
+  np.testing.assert_allclose(total.numpy(), [2.0, 1.21306132, 0.44626032], rtol=1e-6)

@@ -29,6 +29,12 @@ def object_tracking(ctx: StepContext, pos_scale: float = 50.0, rot_weight: float
   return torch.exp(-pos_scale * (ctx.pos_err + rot_weight * ctx.rot_err / math.pi))
 
 
+def object_approach(ctx: StepContext, pos_scale: float = 5.0) -> torch.Tensor:
+  """exp(-pos_scale ‖Δp‖): a wide kernel that still rises as the object comes towards its target from tens of
+  centimetres away, where `object_tracking`'s exp(-50 ·) is flat (0.007 at 10 cm). Weight 0 in MyoSuite."""
+  return torch.exp(-pos_scale * ctx.pos_err)
+
+
 def object_mimic(ctx: StepContext, pos_scale: float = 50.0, rot_weight: float = 0.1) -> torch.Tensor:
   """exp(-pos_scale (‖Δp‖ + rot_weight φ/π)), φ the shortest angle between object and target: TCDM's
   `ObjectMimic` term."""
@@ -63,6 +69,7 @@ def termination(ctx: StepContext, terminated: torch.Tensor) -> torch.Tensor:
 
 TERMS: dict[str, Callable[..., torch.Tensor]] = {
   "object_tracking": object_tracking,
+  "object_approach": object_approach,
   "object_mimic": object_mimic,
   "hand_object_proximity": hand_object_proximity,
   "lift_bonus": lift_bonus,
@@ -75,6 +82,7 @@ TERMS: dict[str, Callable[..., torch.Tensor]] = {
 def _myosuite_weights() -> dict[str, float]:
   return {
     "object_tracking": 1.0,
+    "object_approach": 0.0,
     "hand_object_proximity": 1.0,
     "lift_bonus": 1.0,
     "hand_pose_tracking": 0.0,
