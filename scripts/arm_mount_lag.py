@@ -6,7 +6,13 @@ MyoSuite's model and for a lighter mount: the hidden skin mesh of the body (`geo
 density) massless and every body of the mount's subtree gravity-compensated (`gravcomp` 1). Neither is an option
 of the environment; this measures whether such a mount would be worth one.
 
+`--arm-controls gravity` adds to each arm control the offset that makes its servo hold the weight and
+velocity-dependent forces of the current state that gravity compensation leaves
+(`(qfrc_bias - qfrc_gravcomp) / kp`, clipped by MuJoCo to the ctrlrange): a feedforward a policy could learn, to
+see how much of the lag the servos' limits leave.
+
     python scripts/arm_mount_lag.py --tasks pretrain14
+    python scripts/arm_mount_lag.py --tasks pretrain14 --arm-controls gravity
 """
 
 from __future__ import annotations
@@ -34,12 +40,19 @@ def compile_mount(obj: str, light: bool) -> mujoco.MjModel:
   return spec.compile()
 
 
-def wrist_lag(task: registry.TaskSpec, light: bool, steps: int = 74) -> tuple[float, float]:
-  """Mean and largest lunate distance (m) from its reference position over `steps` control steps."""
+ARM_CONTROLS = ("reference", "gravity")
+
+
+def wrist_lag(
+  task: registry.TaskSpec, light: bool, arm_controls: str = "reference", body: str = MYOHAND.palm_body, steps: int = 74
+) -> tuple[float, float]:
+  """Mean and largest distance (m) of `body`'s COM (the lunate's by default) from its reference position over
+  `steps` control steps."""
   scene = load_task(task)
   frames = scene.reference_qpos
   model = compile_mount(task.object, light)
-  wrist = model.body(MYOHAND.palm_body).id
+  wrist = model.body(body).id
+  kp = model.actuator_gainprm[: MYOHAND.narm, 0]
   reference = mujoco.MjData(model)
   data = mujoco.MjData(model)
   data.qpos[:] = scene.qpos_init
@@ -50,6 +63,8 @@ def wrist_lag(task: registry.TaskSpec, light: bool, steps: int = 74) -> tuple[fl
     reference.qpos[:] = frame
     mujoco.mj_kinematics(model, reference)
     data.ctrl[: MYOHAND.narm] = frame[: MYOHAND.narm]
+    if arm_controls == "gravity":
+      data.ctrl[: MYOHAND.narm] += (data.qfrc_bias[: MYOHAND.narm] - data.qfrc_gravcomp[: MYOHAND.narm]) / kp
     data.ctrl[MYOHAND.narm :] = 0.0
     for _ in range(PhysicsCfg().nsubstep):
       mujoco.mj_step(model, data)
@@ -60,12 +75,14 @@ def wrist_lag(task: registry.TaskSpec, light: bool, steps: int = 74) -> tuple[fl
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--tasks", nargs="*", default=["pretrain14"])
+  parser.add_argument("--arm-controls", choices=ARM_CONTROLS, default="reference")
+  parser.add_argument("--body", default=MYOHAND.palm_body, help="the body whose lag is measured, e.g. radius (the forearm)")
   parser.add_argument("--json", default="")
   args = parser.parse_args()
   rows = {}
   print(f"{'task':22s} {'MyoSuite mean / max (cm)':>26s} {'light mount mean / max (cm)':>29s}")
   for task in registry.resolve(tuple(args.tasks)):
-    (m0, x0), (m1, x1) = wrist_lag(task, False), wrist_lag(task, True)
+    (m0, x0), (m1, x1) = (wrist_lag(task, light, args.arm_controls, args.body) for light in (False, True))
     rows[task.name] = {"myosuite": [m0, x0], "light": [m1, x1]}
     print(f"{task.name:22s} {100 * m0:15.1f} / {100 * x0:5.1f} {100 * m1:18.1f} / {100 * x1:5.1f}")
   if args.json:

@@ -247,11 +247,12 @@ def test_report_tables(tmp_path, eval_files):
   header = "| Task | Set | " + " | ".join(
     f"{p} {c}" for p in ("Expert", "Student", "MyoDex-6", "MyoDex-14") for c in ("S", "E (mm)", "O (rad)", "solved", "it. to solve")
   )
-  assert header + " |" in lines
+  assert header + " | paper S @3k it. | paper it. to solve | paper expert it. to solve |" in lines
   missing = " | ".join(["—"] * 5)
-  assert f"| cup-drink1 | pretrain | 0.95 | 5.0 | 0.10 | yes | 3952 | {missing} | {missing} | {missing} |" in lines
+  # The paper's Table A.2 as printed: cup-drink1 0.977471 at 3k, 247 and 3952 iterations; mouse-lift 1.0, 247, '-'.
+  assert f"| cup-drink1 | pretrain | 0.95 | 5.0 | 0.10 | yes | 3952 | {missing} | {missing} | {missing} | 0.98 | 247 | 3952 |" in lines
   mouse = "| mouse-lift | held-out | 0.90 | 5.0 | 0.10 | yes | 5000 | 0.60 | 5.0 | 0.10 | no | — | 0.85 | 5.0 | 0.10 | yes | 2470 |"
-  assert f"{mouse} 0.90 | 5.0 | 0.10 | yes | 1880 |" in lines
+  assert f"{mouse} 0.90 | 5.0 | 0.10 | yes | 1880 | 1.00 | 247 | — |" in lines
   tasks = [line.split(" | ")[0][2:] for line in lines if " | pretrain | " in line or " | held-out | " in line]
   assert tasks == ["airplane-lift", "apple-lift", "cup-drink1", "mouse-lift"]
   assert "![vaf](figs/vaf.png)" in lines

@@ -285,13 +285,32 @@ def _task_cells(entry: dict | None) -> list[str]:
   ]
 
 
+def paper_table_a2() -> dict[str, dict]:
+  """The paper's Table A.2 by task (`tasks/paper_table_a2.json`: success at 1k, 2k, 3k iterations and the
+  iterations to reach 0.8, MyoDex-based and expert)."""
+  return json.loads((registry.TASKS_DIR / "paper_table_a2.json").read_text())["tasks"]
+
+
+def _paper_cells(entry: dict | None) -> list[str]:
+  """The paper's cells of one task: success at 3k iterations, iterations to solve (MyoDex-based, expert)."""
+  if entry is None:
+    return [MISSING] * 3
+  solve = [MISSING if entry[k] is None else str(entry[k]) for k in ("iterations_to_solve", "expert_iterations_to_solve")]
+  return [f"{entry['success_3k']:.2f}", *solve]
+
+
 def task_table(policies: dict[str, dict[str, dict]]) -> list[str]:
-  """Per-task table in the manner of Table A.2: S, E (mm), O (rad), solved and iterations to solve per policy."""
+  """Per-task table in the manner of Table A.2: S, E (mm), O (rad), solved and iterations to solve per policy,
+  then the paper's success at 3k iterations and its iterations to solve, MyoDex-based and expert."""
   tasks = _task_order({task for entries in policies.values() for task in entries})
   columns = ("S", "E (mm)", "O (rad)", "solved", "it. to solve")
+  paper = paper_table_a2()
   header = ["Task", "Set"] + [f"{policy} {column}" for policy in policies for column in columns]
+  header += ["paper S @3k it.", "paper it. to solve", "paper expert it. to solve"]
   rows = [
-    [task, _task_set(task)] + [cell for entries in policies.values() for cell in _task_cells(entries.get(task))]
+    [task, _task_set(task)]
+    + [cell for entries in policies.values() for cell in _task_cells(entries.get(task))]
+    + _paper_cells(paper.get(task))
     for task in tasks
   ]
   return markdown_table(header, rows)
@@ -358,7 +377,9 @@ def make_report(eval_files: Sequence[Path], out: Path, figures: Sequence[Path] =
     "",
     "## Per-task results (cf. Table A.2)",
     "",
-    "S success, E mean position error (mm), O mean orientation error (rad), iterations until S first reached 0.8.",
+    "S success, E mean position error (mm), O mean orientation error (rad), iterations until S first reached 0.8; "
+    "the last three columns are the paper's Table A.2: success after 3k iterations and the iterations until 0.8, "
+    "MyoDex-based and expert (— where it printed '-').",
     "",
     *task_table(policies),
   ]
