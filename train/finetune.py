@@ -1,5 +1,7 @@
 """Fine-tune a prior on one held-out task: `--prior runs/<prior>/latest.pt --env.tasks apple-lift`.
 
+Without `--prior` it starts from the prior that ships with the project (`assets/priors/pretrain14/`).
+
 Writes `finetune.json` (first iteration with success >= 0.8, success at sample budgets) in the run directory.
 `--preset paper|gpu|cpu` picks the defaults (cpu); every field is a flag.
 """

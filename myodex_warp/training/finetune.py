@@ -21,6 +21,7 @@ from rsl_rl.runners import OnPolicyRunner
 from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.files import atomic_write_text
+from myodex_warp.sim.assets import PROJECT_ROOT
 from myodex_warp.tasks import registry
 from myodex_warp.training.config import TrainCfg
 from myodex_warp.training.runner import (
@@ -32,6 +33,10 @@ from myodex_warp.training.runner import (
   read_jsonl,
   train,
 )
+
+SHIPPED_PRIOR = PROJECT_ROOT / "assets" / "priors" / "pretrain14" / "latest.pt"
+"""The pretrain14 prior that ships with the project (`assets/priors/pretrain14/README.md` says how it was trained
+and what `myodex eval` measures of it), the default `--prior`."""
 
 PAPER_ITERATION = 4096
 """Samples per iteration of the paper, to express its budgets of 1k, 2k and 3k iterations in samples."""
@@ -45,8 +50,8 @@ def _paper_budgets() -> tuple[int, ...]:
 class FinetuneCfg(TrainCfg):
   """A PPO run on one task that starts from a prior checkpoint."""
 
-  prior: str = ""
-  """The prior's checkpoint (`runs/<prior>/latest.pt`)."""
+  prior: str = str(SHIPPED_PRIOR)
+  """The prior's checkpoint (`runs/<prior>/latest.pt`); by default the one that ships with the project."""
   budgets: tuple[int, ...] = field(default_factory=_paper_budgets)
   """Sample budgets at which success is recorded (default: the paper's 1k, 2k and 3k iterations)."""
   solve_success: float = 0.8
