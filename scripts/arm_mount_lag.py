@@ -9,10 +9,12 @@ of the environment; this measures whether such a mount would be worth one.
 `--arm-controls gravity` adds to each arm control the offset that makes its servo hold the weight and
 velocity-dependent forces of the current state that gravity compensation leaves
 (`(qfrc_bias - qfrc_gravcomp) / kp`, clipped by MuJoCo to the ctrlrange): a feedforward a policy could learn, to
-see how much of the lag the servos' limits leave.
+see how much of the lag the servos' limits leave. `--lead N` sets the arm's targets to the reference's pose N
+frames ahead instead of the next frame's, a lead a policy could learn as well.
 
     python scripts/arm_mount_lag.py --tasks pretrain14
     python scripts/arm_mount_lag.py --tasks pretrain14 --arm-controls gravity
+    python scripts/arm_mount_lag.py --tasks pretrain14 --lead 10
 """
 
 from __future__ import annotations
@@ -44,7 +46,12 @@ ARM_CONTROLS = ("reference", "gravity")
 
 
 def wrist_lag(
-  task: registry.TaskSpec, light: bool, arm_controls: str = "reference", body: str = MYOHAND.palm_body, steps: int = 74
+  task: registry.TaskSpec,
+  light: bool,
+  arm_controls: str = "reference",
+  body: str = MYOHAND.palm_body,
+  lead: int = 0,
+  steps: int = 74,
 ) -> tuple[float, float]:
   """Mean and largest distance (m) of `body`'s COM (the lunate's by default) from its reference position over
   `steps` control steps."""
@@ -62,7 +69,7 @@ def wrist_lag(
     frame = frames[min(t + 1, len(frames) - 1)]
     reference.qpos[:] = frame
     mujoco.mj_kinematics(model, reference)
-    data.ctrl[: MYOHAND.narm] = frame[: MYOHAND.narm]
+    data.ctrl[: MYOHAND.narm] = frames[min(t + 1 + lead, len(frames) - 1), : MYOHAND.narm]
     if arm_controls == "gravity":
       data.ctrl[: MYOHAND.narm] += (data.qfrc_bias[: MYOHAND.narm] - data.qfrc_gravcomp[: MYOHAND.narm]) / kp
     data.ctrl[MYOHAND.narm :] = 0.0
@@ -77,12 +84,13 @@ def main() -> None:
   parser.add_argument("--tasks", nargs="*", default=["pretrain14"])
   parser.add_argument("--arm-controls", choices=ARM_CONTROLS, default="reference")
   parser.add_argument("--body", default=MYOHAND.palm_body, help="the body whose lag is measured, e.g. radius (the forearm)")
+  parser.add_argument("--lead", type=int, default=0, help="frames by which the arm's targets lead the reference")
   parser.add_argument("--json", default="")
   args = parser.parse_args()
   rows = {}
   print(f"{'task':22s} {'MyoSuite mean / max (cm)':>26s} {'light mount mean / max (cm)':>29s}")
   for task in registry.resolve(tuple(args.tasks)):
-    (m0, x0), (m1, x1) = (wrist_lag(task, light, args.arm_controls, args.body) for light in (False, True))
+    (m0, x0), (m1, x1) = (wrist_lag(task, light, args.arm_controls, args.body, args.lead) for light in (False, True))
     rows[task.name] = {"myosuite": [m0, x0], "light": [m1, x1]}
     print(f"{task.name:22s} {100 * m0:15.1f} / {100 * x0:5.1f} {100 * m1:18.1f} / {100 * x1:5.1f}")
   if args.json:
