@@ -25,20 +25,20 @@ import json
 import mujoco
 import numpy as np
 
+from myodex_warp.files import atomic_write_text
 from myodex_warp.sim.physics import PhysicsCfg
 from myodex_warp.sim.robots import MYOHAND
 from myodex_warp.sim.scene import load_task, scene_path
 from myodex_warp.tasks import registry
 
 
-def compile_mount(obj: str, light: bool) -> mujoco.MjModel:
-  """The task's scene as MyoSuite builds it, or with the lighter mount described above."""
-  spec = mujoco.MjSpec.from_file(str(scene_path(obj)))
-  if light:
-    spec.geom("body").mass = 0.0
-    mount = next(b for b in spec.worldbody.bodies if any(j.name == "ARTx" for j in b.joints))
-    for body in [mount, *mount.find_all(mujoco.mjtObj.mjOBJ_BODY)]:
-      body.gravcomp = 1.0
+def compile_light_mount(obj: str, cache: str | None = None) -> mujoco.MjModel:
+  """The object's scene with the lighter mount described above (MyoSuite's is `load_task`'s model)."""
+  spec = mujoco.MjSpec.from_file(str(scene_path(obj, cache)))
+  spec.geom("body").mass = 0.0
+  mount = next(b for b in spec.worldbody.bodies if any(j.name == "ARTx" for j in b.joints))
+  for body in [mount, *mount.find_all(mujoco.mjtObj.mjOBJ_BODY)]:
+    body.gravcomp = 1.0
   return spec.compile()
 
 
@@ -57,7 +57,7 @@ def wrist_lag(
   `steps` control steps."""
   scene = load_task(task)
   frames = scene.reference_qpos
-  model = compile_mount(task.object, light)
+  model = compile_light_mount(task.object) if light else scene.model
   wrist = model.body(body).id
   kp = model.actuator_gainprm[: MYOHAND.narm, 0]
   reference = mujoco.MjData(model)
@@ -94,8 +94,7 @@ def main() -> None:
     rows[task.name] = {"myosuite": [m0, x0], "light": [m1, x1]}
     print(f"{task.name:22s} {100 * m0:15.1f} / {100 * x0:5.1f} {100 * m1:18.1f} / {100 * x1:5.1f}")
   if args.json:
-    with open(args.json, "w") as f:
-      json.dump(rows, f, indent=1)
+    atomic_write_text(args.json, json.dumps(rows, indent=1))
 
 
 if __name__ == "__main__":

@@ -25,13 +25,13 @@ from myodex_warp.sim import scene
 from myodex_warp.training.config import run_script
 
 sys.path[:0] = [str(Path(__file__).parent), str(Path(__file__).parents[1] / "train")]
-from arm_mount_lag import compile_mount  # noqa: E402
+from arm_mount_lag import compile_light_mount  # noqa: E402
 import single_task  # noqa: E402
 
 
 @functools.cache
 def _light_scene(obj: str, cache: str | None) -> mujoco.MjModel:
-  model = compile_mount(obj, light=True)
+  model = compile_light_mount(obj, cache)
   scene._hide_skin(model)
   return model
 

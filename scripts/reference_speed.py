@@ -14,6 +14,7 @@ import json
 
 import numpy as np
 
+from myodex_warp.files import atomic_write_text
 from myodex_warp.sim import adroit
 from myodex_warp.sim.scene import reference_path
 from myodex_warp.tasks import registry
@@ -52,8 +53,7 @@ def main() -> None:
     cells = [f"{m['frames']:4d} {m['duration']:5.2f} {m['path']:6.2f} {m['peak_speed']:6.2f}" for m in (myosuite, tcdm)]
     print(f"{task.name:20s} {cells[0]:>40s} {cells[1]:>38s}  {rows[task.name]['duration_ratio']:5.2f}")
   if args.json:
-    with open(args.json, "w") as f:
-      json.dump(rows, f, indent=1)
+    atomic_write_text(args.json, json.dumps(rows, indent=1))
 
 
 if __name__ == "__main__":
