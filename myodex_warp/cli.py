@@ -121,12 +121,10 @@ def eval_main(args: EvalArgs) -> dict[float, dict]:
   The command joins the two because evaluation (training layer) writes the documents that the noise plot
   (analysis layer, above it) reads.
   """
-  from pathlib import Path
-
   from myodex_warp.analysis.noise import plot_noise_sweep
-  from myodex_warp.training.evaluate import evaluate
+  from myodex_warp.training.evaluate import eval_dir, evaluate
 
-  out_dir = Path(args.json) if args.json else Path(args.checkpoint).parent / "eval"
+  out_dir = eval_dir(args.checkpoint, args.json)
   docs = evaluate(args.checkpoint, args.tasks, args.episodes, args.noise_mm, args.device, args.kind, args.label, out_dir, args.targets)
   if len(docs) > 1:
     plot_noise_sweep({next(iter(docs.values()))["label"]: list(docs.values())}, out_dir / "noise.png")

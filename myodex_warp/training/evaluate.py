@@ -90,6 +90,11 @@ def eval_document(checkpoint: str, infos: dict, kind: str, label: str, episodes:
   }
 
 
+def eval_dir(checkpoint: str | Path, out_dir: str | Path | None = None) -> Path:
+  """Where the eval documents of `checkpoint` go: `out_dir`, or by default `eval/` beside the checkpoint."""
+  return Path(out_dir) if out_dir else Path(checkpoint).parent / "eval"
+
+
 def evaluate(
   checkpoint: str | Path,
   tasks: Sequence[str] = (),
@@ -124,7 +129,7 @@ def evaluate(
   env_cfg = env_cfg_from_infos(infos, targets, tasks=names, num_envs=len(names) * episodes, device=device)
   env = MyoDexEnv(env_cfg)
   actor = load_policy(data, env, str(checkpoint))
-  out_dir = Path(out_dir) if out_dir is not None else checkpoint.parent / "eval"
+  out_dir = eval_dir(checkpoint, out_dir)
   out_dir.mkdir(parents=True, exist_ok=True)
   docs = {}
   for level in noise_mm:
