@@ -4,6 +4,8 @@ Expected values come from the reference files and MuJoCo C directly: the arm's r
 control step, the qpos of a reference frame written as MyoSuite writes it (robot, object slides, Euler hinges).
 """
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -76,10 +78,17 @@ def test_only_episodes_from_the_pregrasp_count_in_the_metrics():
     assert sum(row["episodes"] for row in metrics.values()) == counted
 
 
-def test_a_checkpoints_env_starts_every_episode_at_the_pregrasp():
-  infos = {"env": {"tasks": list(TASKS), "reference_starts": 0.7, "actions": {"arm": "residual", "arm_scale": 0.2}, "targets": "reachable"}}
-  cfg = env_cfg_from_infos(infos, num_envs=2)
+def test_a_checkpoints_env_starts_and_ends_its_episodes_as_the_task_does():
+  """Reference starts and the early-end thresholds are training's options; the action mapping is the policy's."""
+  trained = {"reference_starts": 0.7, "actions": {"arm": "residual", "arm_scale": 0.2}, "terminations": {"object_fail": math.inf, "hand_fail": 0.0}}
+  cfg = env_cfg_from_infos({"env": {"tasks": list(TASKS), "targets": "reachable", **trained}}, num_envs=2)
   assert cfg.reference_starts == 0.0 and cfg.actions == ActionCfg(arm="residual", arm_scale=0.2)
+  # MyoSuite's TrackEnv: the object 0.25 m from its target or from the lunate (SPEC §3).
+  assert (cfg.terminations.object_fail, cfg.terminations.hand_fail) == (0.25, 0.25)
+  # TCDM's ObjectMimic: ‖COM − target‖² ≥ 0.25², no hand test.
+  adroit = {"tasks": ["adroit/airplane-fly1"], "targets": "tcdm", "terminations": {"object_fail": 0.5, "hand_fail": 0.3}}
+  cfg = env_cfg_from_infos({"env": adroit}, num_envs=2)
+  assert (cfg.terminations.object_fail, cfg.terminations.hand_fail) == (0.25, 0.0)
 
 
 def test_bad_training_options_are_refused_naming_the_value():

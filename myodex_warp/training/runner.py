@@ -69,7 +69,7 @@ from tensordict import TensorDict
 from torch.utils.tensorboard import SummaryWriter
 
 from myodex_warp.distributed import Processes
-from myodex_warp.envs.config import EnvCfg
+from myodex_warp.envs.config import EnvCfg, env_cfg
 from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.envs.rsl_rl import RslRlVecEnv
 from myodex_warp.errors import MyoDexError
@@ -665,12 +665,18 @@ def warn_other_targets(infos: dict, targets: str, where: str) -> str:
 
 
 def env_cfg_from_infos(infos: dict, targets: str = "", **overrides) -> EnvCfg:
-  """The environment a checkpoint was trained in, to run its policy: every episode starts at the pre-grasp,
-  whatever share of training's started at reference frames, with `overrides` of top-level fields.
+  """The environment a checkpoint was trained in, to run its policy, with `overrides` of top-level fields.
+
+  Start and end are the task's, whatever training used: every episode starts at the pre-grasp, whatever share
+  of training's started at reference frames, and ends early by the task family's own test (MyoSuite's 0.25 m
+  object and hand tests for MyoDM, TCDM's for the Adroit), whatever `terminations` training had. Training's
+  options then change what a policy learns, never what its evaluation measures, and the success of two recipes
+  compares one to one.
 
   `targets` empty keeps the checkpoint's targets; another setting than the checkpoint's warns, since the policy
   then tracks positions it was not trained to reach. The action mapping is always the checkpoint's.
   """
   trained = warn_other_targets(infos, targets, "the checkpoint")
   cfg = from_dict(EnvCfg, infos["env"])
-  return dataclasses.replace(cfg, targets=targets or trained, **{"reference_starts": 0.0, **overrides})
+  task_definition = {"reference_starts": 0.0, "terminations": env_cfg(tasks=cfg.tasks).terminations}
+  return dataclasses.replace(cfg, targets=targets or trained, **{**task_definition, **overrides})
