@@ -14,14 +14,17 @@ import pytest
 import torch
 
 from myodex_warp.analysis.report import load_eval
+from myodex_warp.envs.config import EnvCfg
+from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 from myodex_warp.errors import MyoDexError
-from myodex_warp.sim.physics import MujocoPhysics, Overflow
+from myodex_warp.mdp.terminations import TerminationCfg
+from myodex_warp.sim.physics import MujocoPhysics, Overflow, PhysicsCfg
 from myodex_warp.training import finetune as finetune_lib
 from myodex_warp.training import precision as precision_lib
 from myodex_warp.training import runner as runner_lib
 from myodex_warp.training.config import TrainCfg, check, cpu_preset, gpu_preset, paper_preset, parse_cli, samples_per_iteration
 from myodex_warp.training.distill import DistillCfg, distill
-from myodex_warp.training.evaluate import evaluate
+from myodex_warp.training.evaluate import evaluate, run_episodes
 from tiny_runs import ROOT, SAMPLES, TASKS, script, tiny_args
 
 METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "processes", "collect_s", "update_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "mean_length", "overflowed", "buffers", "tasks"}
@@ -253,8 +256,22 @@ def test_evaluate_writes_eval_documents(prior, tmp_path):
     assert doc["kind"] == "prior" and doc["noise_mm"] == level and set(doc["tasks"]) == set(TASKS)
     # What the numbers were measured against: the targets and the action mapping of the run.
     assert doc["targets"] == "reachable" and doc["actions"] == {"arm": "absolute", "arm_scale": 0.5}
-    assert doc["mean"]["num_tasks"] == 2 and all(t["episodes"] >= 2 for t in doc["tasks"].values())
+    assert doc["mean"]["num_tasks"] == 2 and all(t["episodes"] == 2 for t in doc["tasks"].values())
     assert doc["iterations"] == runner_lib.load_checkpoint(prior.checkpoint)["infos"]["iteration"]
+
+
+def test_evaluation_counts_one_episode_a_world_however_early_it_ends():
+  """Every episode ends at its first step (object_fail 0): 3 worlds a task give 3 episodes, not 3 × 75."""
+  cfg = EnvCfg(tasks=TASKS, num_envs=6, physics=PhysicsCfg(backend="mujoco", nthread=2), terminations=TerminationCfg(object_fail=0.0))
+  env = MyoDexEnv(cfg)
+  metrics = run_episodes(env, lambda obs, stochastic_output: torch.zeros(env.num_envs, NU))
+  assert {task: row["episodes"] for task, row in metrics.items()} == {task: 3 for task in TASKS}
+  # Training's metrics count every episode that ends: 6 worlds × 75 steps of one-step episodes.
+  env.first_episodes_only = False
+  env.reset()
+  for _ in range(75):
+    env.step(torch.zeros(env.num_envs, NU))
+  assert sum(row["episodes"] for row in env.pop_metrics().values()) == 6 * 75
 
 
 def test_interrupted_checkpoint_write_keeps_last_good(tmp_path, monkeypatch):

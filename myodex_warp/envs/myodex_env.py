@@ -141,6 +141,10 @@ class MyoDexEnv:
     # Whether each world's episode in progress started at the pre-grasp, as evaluation's do: only those count
     # in the episode metrics, so that training's success stays comparable with `myodex eval`'s.
     self._from_pregrasp = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+    self.first_episodes_only = False
+    """Whether only each world's first episode after `reset()` enters the metrics. An evaluation counts one
+    episode a world: the episodes that restart in a world whose first ended early would each count again."""
+    self._ended_once = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
     # How many of its reference's frames a world may start at: each leaves at least one step of the episode.
     self._start_frames = torch.minimum(self.table.nframe[self.world_task], self.episode_length) - 1
     self.reset()
@@ -206,6 +210,7 @@ class MyoDexEnv:
     # Otherwise the steps of the cut-short episodes would count towards the first episode after the reset
     # (an evaluation at a second noise level would differ from the same evaluation run alone).
     self.metrics.discard()
+    self._ended_once.zero_()
     # The reset context keeps a clock of its own: `step_count` is incremented in place.
     self._reset_ctx = dataclasses.replace(self._context(), step=self.step_count.clone())
     self.obs = self.observe(self._reset_ctx)
@@ -243,7 +248,9 @@ class MyoDexEnv:
     reward = torch.where(finite, reward, terms["termination"] if "termination" in terms else 0.0)
     self.metrics.accumulate(ctx, finite)
     done = terminated | time_out
-    self.metrics.finish(done, self.world_task, nonfinite, self._from_pregrasp)
+    self.metrics.finish(done, self.world_task, nonfinite, self._from_pregrasp & ~self._ended_once)
+    if self.first_episodes_only:
+      self._ended_once |= done
     self.nonfinite_total += nonfinite.sum()
     self._reset_worlds(done)
     # A world reset to the pre-grasp is in the state of the last `reset()`; one reset to a reference frame is

@@ -41,13 +41,15 @@ def load_policy(data: dict, env: MyoDexEnv, where: str) -> MLPModel:
 
 
 def run_episodes(env: MyoDexEnv, actor: MLPModel, stochastic: bool = False) -> dict[str, dict[str, float]]:
-  """Resets every world, runs the longest episode's steps; per-task metrics of the finished episodes.
+  """Resets every world, runs the longest episode's steps; per-task metrics of each world's one episode (an
+  episode that ends early is not followed by others that count).
 
   The actions are the Gaussian's mean, or with `stochastic` samples from it drawn from torch's global random
   number generator (seed it with `torch.manual_seed` for a repeatable run).
   """
   # The adapter reports (and so clears) the episode metrics once every `log_interval` steps: once, at the end.
   vec = RslRlVecEnv(env, log_interval=env.max_episode_length)
+  env.first_episodes_only = True
   obs = vec.reset()
   env.pop_metrics()
   with torch.inference_mode():
