@@ -15,6 +15,7 @@ from myodex_warp.envs.rsl_rl import RslRlVecEnv
 from myodex_warp.sim.assets import PROJECT_ROOT
 from myodex_warp.tasks import registry
 from myodex_warp.training.eval_format import EVAL_FORMAT
+from myodex_warp.training import rollout
 from myodex_warp.training.evaluate import load_policy
 from myodex_warp.training.finetune import SHIPPED_PRIOR, FinetuneCfg
 from myodex_warp.training.runner import env_cfg_from_infos, load_checkpoint
@@ -70,3 +71,13 @@ def test_the_shipped_evaluation_is_of_this_checkpoint_and_the_readme_reports_it(
   line = next(row for row in readme.splitlines() if "assets/priors/pretrain14" in row and "S " in row)
   assert f"S {math.floor(np.mean(success) * 100 + 0.5) / 100:.2f}" in line
   assert f"{solved} of 14 solved" in line
+
+
+def test_rollout_takes_the_prior_by_checkpoint_as_export_usd_and_render_do(tmp_path):
+  """`--checkpoint` overrides `--policy random`: the recording is the one `--policy <checkpoint>` makes."""
+  base = dict(task="cup-drink1", steps=3, num_envs=2, physics="mujoco")
+  by_flag = np.load(rollout.main(rollout.RolloutArgs(checkpoint=str(SHIPPED_PRIOR), policy="random", out=str(tmp_path / "a.npz"), **base)))
+  by_path = np.load(rollout.main(rollout.RolloutArgs(policy=str(SHIPPED_PRIOR), out=str(tmp_path / "b.npz"), **base)))
+  randomly = np.load(rollout.main(rollout.RolloutArgs(policy="random", out=str(tmp_path / "c.npz"), **base)))
+  np.testing.assert_array_equal(by_flag["qpos"], by_path["qpos"])
+  assert np.abs(by_flag["qpos"] - randomly["qpos"]).max() > 1e-3

@@ -13,19 +13,15 @@ import mujoco
 import numpy as np
 
 from myodex_warp.envs.myodex_env import MyoDexEnv
-from myodex_warp.training.rollout import RolloutEnvArgs, make_policy, rollout_env, run_rollout
+from myodex_warp.training.rollout import PolicyArgs, RolloutEnvArgs, make_policy, rollout_env, run_rollout
 from myodex_warp.errors import MyoDexError
 
 
 @dataclass
-class RecordedArgs(RolloutEnvArgs):
+class RecordedArgs(RolloutEnvArgs, PolicyArgs):
   """A rollout of a task: which worlds, which policy, which physics; the worlds are shared among the tasks of
   `--task`, and the target ghost shows the target that `--targets` defines."""
 
-  checkpoint: str | None = None
-  """A policy checkpoint (.pt); overrides --policy."""
-  policy: str = "zero"
-  """zero or random, when no checkpoint is given."""
   worlds: int = 1
   """Worlds laid out side by side."""
 
@@ -62,6 +58,5 @@ def record(args: RecordedArgs) -> Recorded:
   if args.steps < 1:
     raise MyoDexError(f"--steps must be at least 1, got {args.steps}")
   env = rollout_env(args, args.worlds)
-  policy = args.checkpoint or args.policy
-  rec = run_rollout(env, make_policy(env, policy, seed=args.seed), args.steps)
-  return Recorded(env=env, policy=policy, arrays=rec.arrays())
+  rec = run_rollout(env, make_policy(env, args.policy_name, seed=args.seed), args.steps)
+  return Recorded(env=env, policy=args.policy_name, arrays=rec.arrays())

@@ -140,13 +140,26 @@ class RolloutEnvArgs:
 
 
 @dataclass
-class RolloutArgs(RolloutEnvArgs):
+class PolicyArgs:
+  """The policy a recording command runs: a checkpoint, or one of the policies without weights."""
+
+  checkpoint: str | None = None
+  """A policy checkpoint (.pt); overrides --policy."""
+  policy: str = "zero"
+  """zero or random, when no checkpoint is given (a checkpoint path also works here)."""
+
+  @property
+  def policy_name(self) -> str:
+    """What `make_policy` runs: the checkpoint when one is given, else `policy`."""
+    return self.checkpoint or self.policy
+
+
+@dataclass
+class RolloutArgs(RolloutEnvArgs, PolicyArgs):
   """Run a policy in the batched environment and write what happened per step and world to an .npz."""
 
   out: str = "rollout.npz"
   num_envs: int = 4
-  policy: str = "zero"
-  """zero, random, or a checkpoint (.pt)."""
   actions: str | None = None
   """A .npy file of actions (nstep, num_envs, nu) or (nstep, nu), replayed instead of a policy."""
 
@@ -162,7 +175,7 @@ def main(args: RolloutArgs) -> Path:
   if args.steps < 1:
     raise MyoDexError(f"--steps must be at least 1, got {args.steps}")
   env = rollout_env(args, args.num_envs)
-  rec = run_rollout(env, make_policy(env, args.policy, args.actions, args.seed), args.steps)
+  rec = run_rollout(env, make_policy(env, args.policy_name, args.actions, args.seed), args.steps)
   out = Path(args.out)
   out.parent.mkdir(parents=True, exist_ok=True)
   world_task = np.array([env.task_names[t] for t in env.world_task_np])
