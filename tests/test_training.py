@@ -266,8 +266,9 @@ def test_evaluation_counts_one_episode_a_world_however_early_it_ends():
   env = MyoDexEnv(cfg)
   metrics = run_episodes(env, lambda obs, stochastic_output: torch.zeros(env.num_envs, NU))
   assert {task: row["episodes"] for task, row in metrics.items()} == {task: 3 for task in TASKS}
-  # Training's metrics count every episode that ends: 6 worlds × 75 steps of one-step episodes.
-  env.first_episodes_only = False
+  # The env counts as it did before, and training's metrics count every episode that ends: 6 worlds × 75 steps
+  # of one-step episodes.
+  assert env.first_episodes_only is False
   env.reset()
   for _ in range(75):
     env.step(torch.zeros(env.num_envs, NU))

@@ -49,12 +49,15 @@ def run_episodes(env: MyoDexEnv, actor: MLPModel, stochastic: bool = False) -> d
   """
   # The adapter reports (and so clears) the episode metrics once every `log_interval` steps: once, at the end.
   vec = RslRlVecEnv(env, log_interval=env.max_episode_length)
-  env.first_episodes_only = True
-  obs = vec.reset()
-  env.pop_metrics()
-  with torch.inference_mode():
-    for _ in range(env.max_episode_length):
-      obs, _, _, _ = vec.step(actor(obs, stochastic_output=stochastic))
+  counting, env.first_episodes_only = env.first_episodes_only, True
+  try:
+    obs = vec.reset()
+    env.pop_metrics()
+    with torch.inference_mode():
+      for _ in range(env.max_episode_length):
+        obs, _, _, _ = vec.step(actor(obs, stochastic_output=stochastic))
+  finally:
+    env.first_episodes_only = counting
   return vec.last_metrics
 
 
