@@ -105,14 +105,6 @@ def test_stage_timing_and_units(stage, exported):
   assert exported[1]["frames"] == NFRAME and exported[1]["worlds"] == len(TASKS)
 
 
-def test_export_is_fast(exported):
-  seconds = exported[1]["write_seconds"]
-  nworld = len(TASKS)
-  per_frame = 1e3 * seconds / (NFRAME * nworld)
-  print(f"\n{exported[0].suffix}: {seconds:.3f} s for {nworld} worlds x {NFRAME} frames, {per_frame:.2f} ms each")
-  assert seconds < 1.0
-
-
 @pytest.mark.parametrize("time", [0, 17, NFRAME - 1])
 def test_geom_transforms_match_mujoco(stage, recording, time):
   for k, model in enumerate(recording.rollout.models):

@@ -47,5 +47,9 @@ def main(args: ExportUsdArgs) -> dict:
     fps=recorded.fps,
   )
   info = export_usd(rollout, args.out)
-  print(f"wrote {args.out}: {info['frames']} frames x {info['worlds']} worlds in {info['write_seconds']:.2f} s")
+  per_frame = 1e3 * info["write_seconds"] / (info["frames"] * info["worlds"])
+  print(
+    f"wrote {args.out}: {info['frames']} frames x {info['worlds']} worlds in {info['write_seconds']:.2f} s "
+    f"({per_frame:.1f} ms a frame of a world)"
+  )
   return info
