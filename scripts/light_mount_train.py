@@ -31,7 +31,9 @@ import single_task  # noqa: E402
 
 
 @functools.cache
-def _light_scene(obj: str, cache: str | None) -> mujoco.MjModel:
+def _light_scene(obj: str, cache: str | None, mount: scene.MountCfg) -> mujoco.MjModel:
+  if not mount.is_myosuite:
+    raise MyoDexError(f"light_mount_train.py makes its own mount; leave --env.mount at its defaults, not {mount}")
   model = compile_light_mount(obj, cache)
   scene._hide_skin(model)
   return model

@@ -14,6 +14,7 @@ from myodex_warp.envs.config import EnvCfg
 from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp.actions import ActionCfg
+from myodex_warp.mdp.terminations import TerminationCfg
 from myodex_warp.sim.physics import PhysicsCfg
 from myodex_warp.sim.scene import load_task
 from myodex_warp.tasks.reference import quat2euler
@@ -26,14 +27,34 @@ def make_env(num_envs=4, **overrides) -> MyoDexEnv:
   return MyoDexEnv(EnvCfg(tasks=TASKS, num_envs=num_envs, physics=PhysicsCfg(backend="mujoco", nthread=2), **overrides))
 
 
+def pregrasp_frame_of(reference) -> int:
+  """The one reference frame whose robot pose is the pre-grasp's, found in the file's arrays."""
+  (frame,) = np.flatnonzero(np.all(reference.robot == reference.robot_init, axis=1))
+  return int(frame)
+
+
+def test_the_pregrasp_is_a_frame_of_the_reference_after_the_hands_approach():
+  # Frames counted in the reference files; in them the lunate is 29-34 cm from the object at frame 0.
+  for name, frame in (("airplane-pass1", 8), ("cup-drink1", 8), ("hammer-use1", 11), ("stamp-stamp1", 6), ("airplane-fly1", 13)):
+    scene = load_task(name)
+    assert pregrasp_frame_of(scene.reference) == frame == scene.pregrasp_frame
+    np.testing.assert_array_equal(scene.reference.object[frame], scene.reference.object_init)
+
+
 @pytest.mark.parametrize("action", [0.0, 1.0, -0.5])
 def test_residual_arm_targets_the_reference_arm_pose_plus_the_scaled_action(action):
-  env = make_env(actions=ActionCfg(arm="residual", arm_scale=0.1))
+  # No early ends: all muscles at full knock the cup over within the 12 steps.
+  no_end = TerminationCfg(object_fail=math.inf, hand_fail=0.0)
+  env = make_env(actions=ActionCfg(arm="residual", arm_scale=0.1), terminations=no_end)
   refs = [load_task(env.task_names[t]).reference for t in env.world_task_np]
-  for k in range(3):
-    env.step(torch.full((env.num_envs, NU), action))
-    # Step k + 1 ends at reference frame k + 1 (every reference here is longer than 4 frames).
-    expected = np.stack([r.robot[k + 1, :6] for r in refs]) + 0.1 * action
+  first = [pregrasp_frame_of(r) for r in refs]
+  assert first == [8, 8, 8, 8]
+  for k in range(12):
+    result = env.step(torch.full((env.num_envs, NU), action))
+    assert not (result.terminated | result.time_out).any()
+    # Step k + 1 ends at reference frame k + 1 (every reference here is longer than 13 frames); before the
+    # pre-grasp's frame, the arm's target is the pre-grasp's pose (that frame's).
+    expected = np.stack([r.robot[max(k + 1, f), :6] for r, f in zip(refs, first)]) + 0.1 * action
     np.testing.assert_allclose(env.physics.ctrl.numpy()[:, :6], expected, atol=1e-6)
     # The muscles map as MyoSuite's.
     np.testing.assert_allclose(env.physics.ctrl.numpy()[:, 6:], 1.0 / (1.0 + np.exp(-5.0 * (action - 0.5))), rtol=1e-6)
@@ -58,7 +79,8 @@ def test_reference_starts_pose_hand_and_object_at_the_frame_of_the_clock():
     if step[w] == 0 and np.array_equal(qpos[w], scene.qpos_init):
       continue
     at_frame += 1
-    assert 0 <= step[w] < min(scene.reference.nframe, 75) - 1
+    # From the pre-grasp's frame on: the frames before it are the hand's approach.
+    assert pregrasp_frame_of(scene.reference) <= step[w] < min(scene.reference.nframe, 75) - 1
     np.testing.assert_allclose(qpos[w], reference_qpos_of(scene, step[w]), atol=1e-12)
     np.testing.assert_array_equal(env.physics.qvel.numpy()[w], 0.0)
   # Half of 64 worlds, within four standard deviations of a binomial count.

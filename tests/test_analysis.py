@@ -256,8 +256,8 @@ def test_report_tables(tmp_path, eval_files):
   tasks = [line.split(" | ")[0][2:] for line in lines if " | pretrain | " in line or " | held-out | " in line]
   assert tasks == ["airplane-lift", "apple-lift", "cup-drink1", "mouse-lift"]
   assert "![vaf](figs/vaf.png)" in lines
-  # The fixture's documents record neither targets nor action mapping: they were MyoSuite's.
-  noisy = "| myodex14_noise.json | finetune | MyoDex-14 | runs/MyoDex-14/model_12500.pt | 12.5k | 51.2M | 50 | myosuite | absolute | 2 | 0.05 |"
+  # The fixture's documents record neither targets, action mapping nor mount: they were MyoSuite's.
+  noisy = "| myodex14_noise.json | finetune | MyoDex-14 | runs/MyoDex-14/model_12500.pt | 12.5k | 51.2M | 50 | myosuite | absolute | MyoSuite | 2 | 0.05 |"
   assert noisy in lines
 
 

@@ -21,6 +21,7 @@ from mujoco_warp._src import smooth
 
 from myodex_warp.sim import mixed as mixed_lib
 from myodex_warp.sim import unused_kernels
+from myodex_warp.sim.mount import MountCfg
 from myodex_warp.sim.physics import PhysicsCfg, WarpPhysics
 from myodex_warp.sim.scene import load_task
 
@@ -35,15 +36,22 @@ ACT_TOL = 1e-6
 TEN_LENGTH_TOL = 5e-3
 
 
+# The lighter, stiffer arm mount of `sim/mount.py`, on one task.
+STIFF_MOUNT = MountCfg(skin_mass=False, servo_gain=100.0)
+CASES = [(name, MountCfg()) for name in sorted(TOLERANCE)] + [("cup-drink1", STIFF_MOUNT)]
+
+
 def _single_world_physics(task):
-  mixed = mixed_lib.build_mixed((task.task.object,), np.zeros(1, dtype=int))
+  mixed = mixed_lib.build_mixed((task.task.object,), np.zeros(1, dtype=int), mount=task.mount)
   return WarpPhysics(mixed, "cpu", PhysicsCfg(backend="warp"))
 
 
-@pytest.mark.parametrize("name", sorted(TOLERANCE))
-def test_warp_matches_mujoco_c(name):
-  task = load_task(name)
+@pytest.mark.parametrize("name, mount", CASES, ids=[f"{n}-{m.describe()}" for n, m in CASES])
+def test_warp_matches_mujoco_c(name, mount):
+  task = load_task(name, mount=mount)
   physics = _single_world_physics(task)
+  # Both sides step the mount asked for: ARTx's servo is MyoSuite's 175 N/m times the gain.
+  assert physics.model_host.actuator_gainprm[0, 0] == task.model.actuator_gainprm[0, 0] == 175.0 * mount.servo_gain
   data = mujoco.MjData(task.model)
   data.qpos[:] = task.qpos_init
   rng = np.random.default_rng(0)

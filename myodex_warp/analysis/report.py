@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from myodex_warp.errors import MyoDexError, unknown_value
+from myodex_warp.sim.mount import MountCfg
 from myodex_warp.tasks import registry
 from myodex_warp.training.eval_format import EVAL_FORMAT, KINDS, SOLVED_SUCCESS, TARGETS
 
@@ -107,9 +108,14 @@ def load_eval(path: str | Path) -> dict:
   if not isinstance(doc, dict) or doc.get("format") != EVAL_FORMAT:
     found = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
     raise MyoDexError(f"{path}: not an eval document; expected format {EVAL_FORMAT!r}, got {found!r}")
-  _check_fields(str(path), doc, _TOP, {"targets": str, "actions": dict})
-  # Documents from before the action mapping was recorded were trained and evaluated with MyoSuite's.
+  _check_fields(str(path), doc, _TOP, {"targets": str, "actions": dict, "mount": dict})
+  # Documents from before the action mapping and the mount were recorded were trained and evaluated with MyoSuite's.
   doc["actions"] = doc.get("actions") or {"arm": "absolute"}
+  doc["mount"] = doc.get("mount") or {}
+  try:
+    MountCfg(**doc["mount"])
+  except (TypeError, MyoDexError) as error:
+    raise MyoDexError(f"{path}: 'mount' {doc['mount']!r} is not an arm mount ({error})") from None
   doc["targets"] = doc.get("targets") or "myosuite"
   if doc["targets"] not in TARGETS:
     raise MyoDexError(f"{path}: {unknown_value('targets', doc['targets'], TARGETS)}")
@@ -328,12 +334,13 @@ def _inputs_table(evaluations: Sequence[Evaluation], base: Path) -> list[str]:
       f"{e.doc['noise_mm']:g}",
       e.doc["targets"],
       e.doc["actions"].get("arm", "absolute"),
+      MountCfg(**e.doc["mount"]).describe(),
       len(e.doc["tasks"]),
       f"{np.mean([t['success'] for t in e.doc['tasks'].values()]):.2f}",
     ]
     for e in evaluations
   ]
-  return markdown_table(["File", "Kind", "Label", "Checkpoint", "Iterations", "Samples", "Noise (mm)", "Targets", "Arm actions", "Tasks", "Mean S"], rows)
+  return markdown_table(["File", "Kind", "Label", "Checkpoint", "Iterations", "Samples", "Noise (mm)", "Targets", "Arm actions", "Mount", "Tasks", "Mean S"], rows)
 
 
 def _relative(path: Path, base: Path) -> str:

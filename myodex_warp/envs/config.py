@@ -14,6 +14,8 @@ from myodex_warp.mdp.actions import check as check_actions
 from myodex_warp.mdp.observations import ADROIT_TERMS, ObservationCfg
 from myodex_warp.mdp.rewards import RewardCfg, tcdm_weights
 from myodex_warp.mdp.terminations import TerminationCfg
+from myodex_warp.sim import mount as mount_lib
+from myodex_warp.sim.mount import MountCfg
 from myodex_warp.sim.physics import PhysicsCfg
 from myodex_warp.sim.scene import FAMILY_TARGETS
 from myodex_warp.tasks import registry
@@ -43,8 +45,9 @@ class EnvCfg:
   which a perfect tracker meets) or `myosuite` (MyoSuite 2.12.2's literal comparison, which a perfect replay
   misses by 12-55 mm and about 2 rad). Rewards, terminations, metrics and observations all read it."""
   reference_starts: float = 0.0
-  """Fraction of resets that start at a random frame f of the reference, hand and object posed there at rest,
-  with the reference clock at f (DeepMimic's reference-state initialisation); the others start at the
+  """Fraction of resets that start at a random frame f of the reference from the pre-grasp's frame on (the frames
+  before it are the hand's approach), hand and object posed there at rest, with the reference clock at f
+  (DeepMimic's reference-state initialisation); the others start at the
   pre-grasp. A training option: evaluation always starts at the pre-grasp, and only episodes that started there
   count in training's metrics."""
   pregrasp: str = "motion_planned"
@@ -53,6 +56,9 @@ class EnvCfg:
   cache_dir: str | None = None
   """Asset cache directory (default: $MYODEX_WARP_CACHE or ~/.cache/myodex-warp)."""
   physics: PhysicsCfg = field(default_factory=PhysicsCfg)
+  mount: MountCfg = field(default_factory=MountCfg)
+  """The MyoHand's arm mount: MyoSuite's by default. Like the action mapping, a checkpoint records it and its
+  evaluation steps the same mount; results name it."""
   actions: ActionCfg = field(default_factory=ActionCfg)
   observations: ObservationCfg = field(default_factory=ObservationCfg)
   rewards: RewardCfg = field(default_factory=RewardCfg)
@@ -60,9 +66,10 @@ class EnvCfg:
 
 
 def check_task_options(cfg: EnvCfg) -> None:
-  """Raises MyoDexError for tasks of several families, targets, an action mapping, a share of reference starts or
-  a start state the env cannot use with them."""
+  """Raises MyoDexError for tasks of several families, targets, an action mapping, a share of reference starts, a
+  start state or an arm mount the env cannot use with them."""
   family = registry.family_of(registry.resolve(cfg.tasks))
+  mount_lib.check(cfg.mount, family)
   if cfg.targets not in FAMILY_TARGETS[family]:
     raise unknown_value("targets", cfg.targets, FAMILY_TARGETS[family])
   check_actions(cfg.actions)

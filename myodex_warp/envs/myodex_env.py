@@ -105,7 +105,7 @@ class MyoDexEnv:
     self.family = registry.family_of(tasks)
     self.robot = get_robot(tasks[0].robot)
     self.num_actions = self.robot.nu
-    self.scenes: list[TaskScene] = [load_task(t, cfg.cache_dir, cfg.pregrasp) for t in tasks]
+    self.scenes: list[TaskScene] = [load_task(t, cfg.cache_dir, cfg.pregrasp, cfg.mount) for t in tasks]
     self.task_names = tuple(s.name for s in self.scenes)
     self.num_envs = cfg.num_envs
     self.world_task_np = assign_worlds(len(self.scenes), cfg.num_envs, tuple(cfg.task_weights), cfg.world_order)
@@ -145,8 +145,10 @@ class MyoDexEnv:
     """Whether only each world's first episode after `reset()` enters the metrics. An evaluation counts one
     episode a world: the episodes that restart in a world whose first ended early would each count again."""
     self._ended_once = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-    # How many of its reference's frames a world may start at: each leaves at least one step of the episode.
-    self._start_frames = torch.minimum(self.table.nframe[self.world_task], self.episode_length) - 1
+    # The reference frames a world may start at: from the pre-grasp's frame on (the frames before it are the
+    # hand's approach, held beyond the hand test), each leaving at least one step of the episode.
+    self._first_start_frame = self.table.pregrasp_frame[self.world_task]
+    self._start_frames = torch.minimum(self.table.nframe[self.world_task], self.episode_length) - 1 - self._first_start_frame
     self.reset()
 
   @property
@@ -195,8 +197,8 @@ class MyoDexEnv:
     map them."""
     ctrl = self._to_ctrl(actions)
     if self.cfg.actions.arm == "residual":
-      # The arm's target is the reference's pose at the end of this control step.
-      frame = self.table.frame(self.world_task, self.step_count + 1)
+      # The arm's target is the reference's pose at the end of this control step, from the pre-grasp's frame on.
+      frame = self.table.arm_frame(self.world_task, self.step_count + 1)
       arm = self.table.robot[self.world_task, frame, : self.robot.narm]
       ctrl = action_lib.residual_arm(ctrl, actions, arm, self.cfg.actions.arm_scale)
     return ctrl
@@ -223,7 +225,7 @@ class MyoDexEnv:
     if self.cfg.reference_starts > 0.0:
       uniform = torch.rand(2, self.num_envs, generator=self._generator, device=self.device)
       from_reference = uniform[0] < self.cfg.reference_starts
-      frame = (uniform[1] * self._start_frames).long()
+      frame = self._first_start_frame + (uniform[1] * self._start_frames).long()
       posed = self.table.qpos_ref[self.world_task, frame].to(qpos.device)
       qpos = torch.where(from_reference.to(qpos.device)[:, None], posed, qpos)
       start = torch.where(from_reference, frame, 0)

@@ -6,9 +6,12 @@ arm at the origin of its slides and hinges, 0.1-0.6 m and rad from where most re
 
 `arm="residual"` sets the arm's position targets to the reference's arm pose at the end of the control step plus
 `arm_scale` times the action: a policy of zero action pulls the arm along the reference's, and its muscles map as
-MyoSuite's. The arm follows its targets slowly either way: its slides carry 81.9 kg (77.2 kg of it the hidden skin
-mesh of MyoSuite's model) on springs of 175 N/m, and ARTz's 175 N/m cannot lift that weight (803 N) off its lower
-limit. Evaluation uses the mapping the checkpoint was trained with.
+MyoSuite's. Until the reference reaches the pre-grasp's own frame (5-20 frames in: its first frames are the hand's
+approach from beyond the hand test, `TaskTable.arm_frame`) the targets stay at the pre-grasp's arm pose. On
+MyoSuite's mount the arm follows its targets slowly either way: its slides carry 81.9 kg (77.2 kg of it the hidden
+skin mesh of MyoSuite's model) on springs of 175 N/m, and ARTz's 175 N/m cannot lift that weight (803 N) off its
+lower limit (`sim/mount.py` offers a lighter and stiffer one). Evaluation uses the mapping the checkpoint was
+trained with.
 
 The Adroit's 30 position servos take TCDM's mapping instead (`ctrlrange`): ctrl = mid + a × half of each
 actuator's ctrlrange. Which mapping a robot takes is its description's (`sim/robots.py`, `control_mapping`).
@@ -33,8 +36,8 @@ class ActionCfg:
   """How actions become controls."""
 
   arm: str = "absolute"
-  """`absolute` (MyoSuite's: the action is the arm's position target) or `residual` (the reference's arm pose
-  plus `arm_scale` × action)."""
+  """`absolute` (MyoSuite's: the action is the arm's position target) or `residual` (the reference's arm pose,
+  from the pre-grasp's frame on, plus `arm_scale` × action)."""
   arm_scale: float = 0.5
   """With `residual`, the largest offset from the reference's arm pose, in m for the slides and rad for the
   hinges."""

@@ -55,6 +55,8 @@ class TaskTable:
   success_frames: torch.Tensor
   control_dt: torch.Tensor
   qvel_init: torch.Tensor
+  pregrasp_frame: torch.Tensor
+  """(ntask,) the reference frame each task's start state is (`TaskScene.pregrasp_frame`)."""
   nrobot: int
   hold_last: bool
 
@@ -89,6 +91,7 @@ class TaskTable:
       success_frames=torch.tensor(own_frames if hold_last else lengths, device=device),
       control_dt=torch.tensor([s.model.opt.timestep * nsubstep for s in scenes], dtype=torch.float32, device=device),
       qvel_init=torch.tensor(np.stack([s.qvel_init for s in scenes]), dtype=torch.float64, device=device),
+      pregrasp_frame=torch.tensor([s.pregrasp_frame for s in scenes], device=device),
       nrobot=scenes[0].robot.nrobot,
       hold_last=hold_last,
     )
@@ -96,6 +99,13 @@ class TaskTable:
   def frame(self, task: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
     """The reference frame (nworld,) of each world at control step `step`, holding the last frame."""
     return torch.minimum(step, self.nframe[task] - 1)
+
+  def arm_frame(self, task: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+    """The reference frame (nworld,) whose arm pose the residual arm adds its action to at control step `step`:
+    the reference's, but the pre-grasp's own frame until the reference reaches it, so that the arm never goes
+    back along the approach the pre-grasp has already made (its first frames hold the hand beyond MyoSuite's
+    0.25 m hand test)."""
+    return self.frame(task, torch.maximum(step, self.pregrasp_frame[task]))
 
 
 @dataclass

@@ -33,6 +33,7 @@ import numpy as np
 
 from myodex_warp.errors import MyoDexError
 from myodex_warp.sim import scene as scene_lib
+from myodex_warp.sim.mount import MountCfg
 from myodex_warp.sim.robots import get_robot
 from myodex_warp.tasks import registry
 
@@ -109,10 +110,13 @@ def _mesh_name(obj: str, name: str) -> str:
   return name if name.startswith(f"{obj}/") else f"{obj}/{name}"
 
 
-def build_spec(objects: tuple[str, ...], cache: str | os.PathLike | None = None, family: str = "myodm") -> mujoco.MjSpec:
-  """The mixed scene's MjSpec: objects[0]'s scene (of `family`) whose object body holds every object's geoms."""
+def build_spec(
+  objects: tuple[str, ...], cache: str | os.PathLike | None = None, family: str = "myodm", mount: MountCfg = MountCfg()
+) -> mujoco.MjSpec:
+  """The mixed scene's MjSpec: objects[0]'s scene (of `family`, with the arm mount `mount`) whose object body holds
+  every object's geoms."""
   builder = scene_lib.BUILDERS[family]
-  specs = {o: builder.spec(o, cache) for o in objects}
+  specs = {o: builder.spec(o, cache, mount) for o in objects}
   base_obj = objects[0]
   spec = specs[base_obj]
   mesh_dir = builder.directory(cache)
@@ -153,9 +157,14 @@ def _check_layout(objects: tuple[str, ...], singles: tuple[mujoco.MjModel, ...])
 
 
 def build_mixed(
-  objects: tuple[str, ...], world_object: np.ndarray, cache: str | os.PathLike | None = None, family: str = "myodm"
+  objects: tuple[str, ...],
+  world_object: np.ndarray,
+  cache: str | os.PathLike | None = None,
+  family: str = "myodm",
+  mount: MountCfg = MountCfg(),
 ) -> MixedModel:
-  """Builds the mixed model for `objects` of `family`'s scenes, world w holding objects[world_object[w]]."""
+  """Builds the mixed model for `objects` of `family`'s scenes with the arm mount `mount`, world w holding
+  objects[world_object[w]]."""
   objects = tuple(objects)
   world_object = np.asarray(world_object, dtype=np.int64)
   if world_object.ndim != 1 or world_object.size == 0 or world_object.min() < 0 or world_object.max() >= len(objects):
@@ -165,9 +174,9 @@ def build_mixed(
     # from its own object alone.
     objects, world_object = (objects[world_object[0]],), np.zeros(1, dtype=np.int64)
   builder = scene_lib.BUILDERS[family]
-  singles = tuple(builder.compile(o, cache) for o in objects)
+  singles = tuple(builder.compile(o, cache, mount) for o in objects)
   _check_layout(objects, singles)
-  mjm = build_spec(objects, cache, family).compile()
+  mjm = build_spec(objects, cache, family, mount).compile()
   builder.finish(mjm)
   object_geoms = tuple(
     np.array([mjm.geom(single.geom(int(g)).name).id for g in scene_lib.object_geoms(single, single.body(builder.object_body(o)).id)])
@@ -190,11 +199,16 @@ def build_mixed(
 
 
 def build_for_worlds(scenes: Sequence[scene_lib.TaskScene], world_task: np.ndarray, cache: str | os.PathLike | None = None) -> MixedModel:
-  """The mixed model of a batch whose world w holds the task of `scenes[world_task[w]]` (tasks of one family)."""
+  """The mixed model of a batch whose world w holds the task of `scenes[world_task[w]]` (tasks of one family and
+  one arm mount, which the mixed model takes)."""
+  mounts = {s.mount for s in scenes}
+  if len(mounts) > 1:
+    raise MyoDexError(f"the scenes of one batch were loaded with different arm mounts ({sorted(map(str, mounts))}); load them with one")
+  (mount,) = mounts
   family = registry.family_of(s.task for s in scenes)
   objects = registry.objects(s.task for s in scenes)
   world_object = np.array([objects.index(scenes[t].task.object) for t in world_task])
-  return build_mixed(objects, world_object, cache, family)
+  return build_mixed(objects, world_object, cache, family, mount)
 
 
 def set_options(model: mujoco.MjModel, ccd_iterations: int | None = None, multiccd: bool = True) -> None:

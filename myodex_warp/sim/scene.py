@@ -26,7 +26,9 @@ import numpy as np
 from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.files import atomic_write_text
 from myodex_warp.sim import adroit, assets
-from myodex_warp.sim.robots import Robot, get_robot
+from myodex_warp.sim import mount as mount_lib
+from myodex_warp.sim.mount import MountCfg
+from myodex_warp.sim.robots import MYOHAND, Robot, get_robot
 from myodex_warp.tasks import registry
 from myodex_warp.tasks.reference import NROBOT, Reference, load_reference, pregrasp_qpos, reference_qpos
 from myodex_warp.tasks.tcdm import Trajectory, load_trajectory
@@ -75,16 +77,24 @@ def scene_path(obj: str, cache: str | os.PathLike | None = None) -> Path:
   return path
 
 
+def myodm_spec(obj: str, cache: str | os.PathLike | None = None, mount: MountCfg = MountCfg()) -> mujoco.MjSpec:
+  """The MjSpec of `obj`'s MyoDM scene with the arm mount `mount` (`sim/mount.py`)."""
+  spec = mujoco.MjSpec.from_file(str(scene_path(obj, cache)))
+  mount_lib.apply(spec, mount, MYOHAND.narm)
+  return spec
+
+
 @functools.cache
-def _compile(obj: str, cache: str | None) -> mujoco.MjModel:
-  model = mujoco.MjModel.from_xml_path(str(scene_path(obj, cache)))
+def _compile(obj: str, cache: str | None, mount: MountCfg) -> mujoco.MjModel:
+  model = myodm_spec(obj, cache, mount).compile()
   _hide_skin(model)
   return model
 
 
-def compile_scene(obj: str, cache: str | os.PathLike | None = None) -> mujoco.MjModel:
-  """A fresh copy of the compiled scene for `obj` (compiled once per process and object)."""
-  return copy.copy(_compile(obj, str(cache) if cache else None))
+def compile_scene(obj: str, cache: str | os.PathLike | None = None, mount: MountCfg = MountCfg()) -> mujoco.MjModel:
+  """A fresh copy of the compiled scene for `obj` with the arm mount `mount` (compiled once per process, object
+  and mount)."""
+  return copy.copy(_compile(obj, str(cache) if cache else None, mount))
 
 
 @dataclass
@@ -119,6 +129,13 @@ class TaskScene:
   stops; None: the paper's S, the episode's steps with the missing ones failures."""
   tcdm_targets: np.ndarray | None = None
   """(nframe, 7) TCDM's targets in the inertial frame (TCDM_TARGETS); None for MyoDM."""
+  mount: MountCfg = MountCfg()
+  """The arm mount `model` was built with (`sim/mount.py`)."""
+  pregrasp_frame: int = 0
+  """The reference frame the start state is. MyoDM: the frame whose hand and arm pose is the pre-grasp
+  (`robot_init` is that frame exactly, 5-20 on the 90 tasks, and `object_init` its object pose); the frames before
+  it are the hand's approach from 29-34 cm away, which MyoSuite's episodes, starting at the pre-grasp with the
+  reference clock at 0, never show. 0 for TCDM, whose trajectories hold no hand pose."""
 
   def __post_init__(self):
     if self.qvel_init is None:
@@ -153,9 +170,9 @@ def inertial_poses(model: mujoco.MjModel, body: int, qpos: np.ndarray) -> np.nda
   return out
 
 
-def _load_myodm(task: registry.TaskSpec, cache: str | os.PathLike | None, start: str) -> TaskScene:
-  """A MyoDM task at its reference's pre-grasp (it has one, whatever `start` says)."""
-  model = compile_scene(task.object, cache)
+def _load_myodm(task: registry.TaskSpec, cache: str | os.PathLike | None, start: str, mount: MountCfg) -> TaskScene:
+  """A MyoDM task at its reference's pre-grasp (it has one, whatever `start` says), with the arm mount `mount`."""
+  model = compile_scene(task.object, cache, mount)
   reference = load_reference(reference_path(task, cache))
   object_body = model.body(task.object).id
   data = mujoco.MjData(model)
@@ -164,6 +181,8 @@ def _load_myodm(task: registry.TaskSpec, cache: str | os.PathLike | None, start:
   if model.nq != NROBOT + 6:
     raise MyoDexError(f"scene for {task.object} has nq {model.nq}, expected {NROBOT + 6}")
   frames_qpos = reference_qpos(reference, model.qpos0)
+  # robot_init is one of the frames exactly on every MyoDM task; the nearest is taken in case a reference is not.
+  pregrasp_frame = int(np.argmin(np.abs(reference.robot - reference.robot_init).max(axis=1)))
   return TaskScene(
     task=task,
     model=model,
@@ -174,11 +193,14 @@ def _load_myodm(task: registry.TaskSpec, cache: str | os.PathLike | None, start:
     lift_z=lift_z,
     reference_qpos=frames_qpos,
     reachable_pose=inertial_poses(model, object_body, frames_qpos),
+    mount=mount,
+    pregrasp_frame=pregrasp_frame,
   )
 
 
-def _load_adroit(task: registry.TaskSpec, cache: str | os.PathLike | None, start: str) -> TaskScene:
-  """An Adroit task at TCDM's start state `start` (`tasks.tcdm.START_KEYS`)."""
+def _load_adroit(task: registry.TaskSpec, cache: str | os.PathLike | None, start: str, mount: MountCfg) -> TaskScene:
+  """An Adroit task at TCDM's start state `start` (`tasks.tcdm.START_KEYS`); the Adroit has one mount, so `mount`
+  is MyoSuite's default (`load_task` checks it)."""
   model = adroit.compile_scene(task.object, cache)
   trajectory = load_trajectory(adroit.trajectory_path(task.reference))
   qpos, qvel = trajectory.start(start)
@@ -215,12 +237,12 @@ def _load_adroit(task: registry.TaskSpec, cache: str | os.PathLike | None, start
 class SceneBuilder:
   """How a task family's scenes are built: what the task loader and the mixed model (`sim/mixed.py`) call."""
 
-  load: Callable[[registry.TaskSpec, str | os.PathLike | None, str], TaskScene]
-  """The task's scene at a start state (task, cache, start)."""
-  spec: Callable[[str, str | os.PathLike | None], mujoco.MjSpec]
-  """The uncompiled scene of an object (object, cache)."""
-  compile: Callable[[str, str | os.PathLike | None], mujoco.MjModel]
-  """A fresh copy of the compiled scene of an object (object, cache)."""
+  load: Callable[[registry.TaskSpec, str | os.PathLike | None, str, MountCfg], TaskScene]
+  """The task's scene at a start state (task, cache, start, mount)."""
+  spec: Callable[[str, str | os.PathLike | None, MountCfg], mujoco.MjSpec]
+  """The uncompiled scene of an object (object, cache, mount)."""
+  compile: Callable[[str, str | os.PathLike | None, MountCfg], mujoco.MjModel]
+  """A fresh copy of the compiled scene of an object (object, cache, mount)."""
   object_body: Callable[[str], str]
   """The name of the body the targets of an object's tasks describe."""
   directory: Callable[[str | os.PathLike | None], Path]
@@ -232,14 +254,14 @@ class SceneBuilder:
 
 
 def _hide_skin(model: mujoco.MjModel) -> None:
-  # MyoSuite's TrackEnv hides the skin of the hand ("body" geom); do the same so the models agree.
-  model.geom_rgba[model.geom("body").id, 3] = 0.0
+  # MyoSuite's TrackEnv hides the skin of the body ("body" geom); do the same so the models agree.
+  model.geom_rgba[model.geom(mount_lib.SKIN_GEOM).id, 3] = 0.0
 
 
 BUILDERS = {
   "myodm": SceneBuilder(
     load=_load_myodm,
-    spec=lambda obj, cache: mujoco.MjSpec.from_file(str(scene_path(obj, cache))),
+    spec=myodm_spec,
     compile=compile_scene,
     object_body=lambda obj: obj,
     directory=hand_dir,
@@ -248,8 +270,9 @@ BUILDERS = {
   ),
   "adroit": SceneBuilder(
     load=_load_adroit,
-    spec=adroit.scene_spec,
-    compile=adroit.compile_scene,
+    # The Adroit's scenes have one mount; `_load_adroit` refuses another.
+    spec=lambda obj, cache, mount: adroit.scene_spec(obj, cache),
+    compile=lambda obj, cache, mount: adroit.compile_scene(obj, cache),
     object_body=adroit.target_body,
     directory=lambda cache: adroit.ASSETS_DIR,
     finish=lambda model: None,
@@ -258,11 +281,15 @@ BUILDERS = {
 }
 
 
-def load_task(name: str | registry.TaskSpec, cache: str | os.PathLike | None = None, start: str = "motion_planned") -> TaskScene:
+def load_task(
+  name: str | registry.TaskSpec, cache: str | os.PathLike | None = None, start: str = "motion_planned", mount: MountCfg = MountCfg()
+) -> TaskScene:
   """Compiles the scene of a task (name or MyoSuite id) and loads its reference; an Adroit task starts at TCDM's
-  start state `start` (`motion_planned` or `initialized`), a MyoDM task at its one pre-grasp."""
+  start state `start` (`motion_planned` or `initialized`), a MyoDM task at its one pre-grasp. `mount` is the
+  MyoHand's arm mount (`sim/mount.py`; MyoSuite's by default)."""
   task = name if isinstance(name, registry.TaskSpec) else registry.get_task(name)
-  return BUILDERS[task.family].load(task, cache, start)
+  mount_lib.check(mount, task.family)
+  return BUILDERS[task.family].load(task, cache, start, mount)
 
 
 def reference_frames(name: str | registry.TaskSpec, cache: str | os.PathLike | None = None) -> int:

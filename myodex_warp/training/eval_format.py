@@ -14,6 +14,8 @@ The writer defines the format and every analysis reads it (`myodex_warp.analysis
                                           written before the option have none: their targets were MyoSuite's)
    "actions": {"arm": "absolute",         EnvCfg.actions, the action mapping the policy was trained and
                "arm_scale": 0.5},         evaluated with (absolute: MyoSuite's; optional, absent before it)
+   "mount": {"skin_mass": true,           EnvCfg.mount, the MyoHand's arm mount the policy was trained and
+             "servo_gain": 1.0},          evaluated with (these values: MyoSuite's; optional, absent before it)
    "tasks": {"cup-drink1": {
        "success": 0.83,                   S: fraction of steps with position error below 1 cm, in [0, 1]
        "error": 0.012,                    E: mean object position error, metres

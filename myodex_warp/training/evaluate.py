@@ -84,6 +84,7 @@ def eval_document(checkpoint: str, infos: dict, kind: str, label: str, episodes:
     "noise_mm": float(noise_mm),
     "targets": env_cfg.targets,
     "actions": asdict(env_cfg.actions),
+    "mount": asdict(env_cfg.mount),
     "tasks": tasks,
     "mean": {
       "success": mean("success"),
