@@ -95,6 +95,10 @@ def plan_episode(task: registry.TaskSpec, args: argparse.Namespace, seed: int) -
   def arm_at(step: int) -> np.ndarray:
     return arm_reference[min(max(step, scene.pregrasp_frame), len(arm_reference) - 1)]
 
+  def controls(actions: np.ndarray) -> np.ndarray:
+    # MyoSuite's mapping (mdp/actions.py): a sigmoid for the muscles, the raw value for the arm's servos.
+    return np.where(muscle, 1.0 / (1.0 + np.exp(-5.0 * (actions - 0.5))), actions)
+
   plan = np.full((args.horizon, model.nu), args.muscle_start)
   for h in range(args.horizon):
     plan[h, :narm] = arm_at(h + 1)
@@ -104,19 +108,18 @@ def plan_episode(task: registry.TaskSpec, args: argparse.Namespace, seed: int) -
   failed = False
   for t in range(EPISODE):
     mujoco.mj_getState(model, data, state0, STATE)
-    horizon = args.horizon
-    steps = t + 1 + np.arange(horizon)
+    steps = t + 1 + np.arange(args.horizon)
     for _ in range(args.iterations):
-      noise = rng.normal(size=(args.samples, horizon, model.nu)) * sigma
+      noise = rng.normal(size=(args.samples, args.horizon, model.nu)) * sigma
       noise[0] = 0.0
       actions = np.clip(plan[None] + noise, -1.0, 1.0)
-      ctrl = np.where(muscle, 1.0 / (1.0 + np.exp(-5.0 * (actions - 0.5))), actions)
-      states, _ = rollout.rollout(model, datas, np.tile(state0, (args.samples, 1)), np.repeat(ctrl, nsub, axis=1))
+      sequences = np.repeat(controls(actions), nsub, axis=1)
+      states, _ = rollout.rollout(model, datas, np.tile(state0, (args.samples, 1)), sequences)
       ends = states[:, nsub - 1 :: nsub]  # (samples, horizon, nstate): the state at each control step's end
       terms = scorer.terms(ends.reshape(-1, ends.shape[-1]), np.tile(steps, args.samples))
       step_cost = -terms["reward"] + args.shaping * terms["pos_err"]
-      step_cost = step_cost.reshape(args.samples, horizon)
-      fail = terms["failed"].reshape(args.samples, horizon)
+      step_cost = step_cost.reshape(args.samples, args.horizon)
+      fail = terms["failed"].reshape(args.samples, args.horizon)
       alive = np.cumprod(~fail, axis=1)
       # A sequence is charged up to and including its first failing step, which costs the failure.
       charged = np.concatenate([np.ones((args.samples, 1)), alive[:, :-1]], axis=1)
@@ -124,8 +127,7 @@ def plan_episode(task: registry.TaskSpec, args: argparse.Namespace, seed: int) -
       weights = np.exp(-(cost - cost.min()) / args.temperature)
       weights /= weights.sum()
       plan = np.clip(plan + np.einsum("s,shu->hu", weights, actions - plan[None]), -1.0, 1.0)
-    ctrl = np.where(muscle, 1.0 / (1.0 + np.exp(-5.0 * (plan[0] - 0.5))), plan[0])
-    data.ctrl[:] = ctrl
+    data.ctrl[:] = controls(plan[0])
     for _ in range(nsub):
       mujoco.mj_step(model, data)
     mujoco.mj_getState(model, data, state0, STATE)
@@ -137,7 +139,7 @@ def plan_episode(task: registry.TaskSpec, args: argparse.Namespace, seed: int) -
       break
     # Shift the plan by one step; the new last step keeps the muscles and takes the reference's arm pose.
     plan = np.concatenate([plan[1:], plan[-1:]], axis=0)
-    plan[-1, :narm] = arm_at(t + 1 + horizon)
+    plan[-1, :narm] = arm_at(t + 1 + args.horizon)
   pos = np.array(pos_errs)
   return {
     "S": float(np.sum(pos < SUCCESS) / EPISODE),
