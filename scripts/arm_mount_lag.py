@@ -36,17 +36,17 @@ import mujoco
 import numpy as np
 
 from myodex_warp.files import atomic_write_text
-from myodex_warp.sim.mount import MountCfg
+from myodex_warp.sim.mount import SKIN_GEOM, MountCfg
 from myodex_warp.sim.physics import PhysicsCfg
 from myodex_warp.sim.robots import MYOHAND
-from myodex_warp.sim.scene import load_task, scene_path
+from myodex_warp.sim.scene import load_task, myodm_spec
 from myodex_warp.tasks import registry
 
 
 def compile_light_mount(obj: str, cache: str | None = None) -> mujoco.MjModel:
   """The object's scene with the lighter mount described above (MyoSuite's is `load_task`'s model)."""
-  spec = mujoco.MjSpec.from_file(str(scene_path(obj, cache)))
-  spec.geom("body").mass = 0.0
+  spec = myodm_spec(obj, cache)
+  spec.geom(SKIN_GEOM).mass = 0.0
   mount = next(b for b in spec.worldbody.bodies if any(j.name == "ARTx" for j in b.joints))
   for body in [mount, *mount.find_all(mujoco.mjtObj.mjOBJ_BODY)]:
     body.gravcomp = 1.0

@@ -47,5 +47,6 @@ def _add_offsets() -> None:
 def main(argv: list[str] | None = None):
   return train_or_eval_on_mujoco_c("bias_offsets_train.py", argv, _add_offsets)
 
+
 if __name__ == "__main__":
   run_script(main)

@@ -23,6 +23,7 @@ import mujoco
 from myodex_warp import cli
 from myodex_warp.errors import MyoDexError
 from myodex_warp.sim import scene
+from myodex_warp.sim.mount import MountCfg
 from myodex_warp.training.config import run_script
 
 sys.path[:0] = [str(Path(__file__).parent), str(Path(__file__).parents[1] / "train")]
@@ -31,7 +32,7 @@ import single_task  # noqa: E402
 
 
 @functools.cache
-def _light_scene(obj: str, cache: str | None, mount: scene.MountCfg) -> mujoco.MjModel:
+def _light_scene(obj: str, cache: str | None, mount: MountCfg) -> mujoco.MjModel:
   if not mount.is_myosuite:
     raise MyoDexError(f"light_mount_train.py makes its own mount; leave --env.mount at its defaults, not {mount}")
   model = compile_light_mount(obj, cache)
