@@ -1,0 +1,153 @@
+"""Whether the reference's own hand carries the object: muscles driven to follow the reference's joint angles.
+
+A MyoDM reference holds the hand's posture at every frame as well as the object's. This probe drives the
+MyoHand along it with no learning at all, as computed muscle control does in biomechanics: at every control
+step it asks each hand joint for the torque of a PD law toward the reference's next frame (`--kp` N m/rad,
+`--kd` N m s/rad) plus what holds the hand against gravity and the passive forces (`qfrc_bias - qfrc_passive`),
+and finds the activations in [0, 1] whose muscle forces at the current fibre lengths and
+velocities make those torques (bounded least squares on `actuator_moment`, with `--effort` x |act|^2 beside
+it). The arm's servos take the reference's arm pose, as the residual arm's base does. Where the reference's
+fingers reach into the object the PD law presses on it, which is how a follower of a kinematic grasp squeezes.
+
+The muscles' controls stay within what the policy's sigmoid reaches (mdp/actions.py: 0.00055 to 0.924), so
+every step is one a policy could take. The episode is scored as `myodex eval` scores one: S (steps within
+1 cm, a step after an early end a failure), E, O over the 75 steps, targets `reachable`.
+
+    python scripts/reference_tracking.py --tasks hammer-use1 --no-skin-mass --servo-gain 100
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from myodex_warp.files import atomic_write_text
+from myodex_warp.mdp.actions import muscle_actuators
+from myodex_warp.sim.mount import MountCfg
+from myodex_warp.sim.physics import PhysicsCfg
+from myodex_warp.sim.robots import MYOHAND
+from myodex_warp.sim.scene import load_task
+from myodex_warp.tasks import registry
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from mppi_oracle import EPISODE, FAIL, STATE, SUCCESS, Scorer  # noqa: E402
+
+# The policy's muscle mapping is ctrl = sigmoid(5 (a - 0.5)) for a in [-1, 1]: these are the controls it reaches.
+CTRL_LO = 1.0 / (1.0 + np.exp(7.5))
+CTRL_HI = 1.0 / (1.0 + np.exp(-2.5))
+
+
+def muscle_force_affine(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+  """(gain, bias), each (nu,): actuator_force = gain * act + bias at the current lengths and velocities.
+
+  A muscle's force is affine in its activation at fixed fibre length and velocity, so two evaluations of
+  `mj_fwdActuation`, at act 0 and act 1, give both terms; `act` and `actuator_force` are restored after."""
+  act, force = data.act.copy(), data.actuator_force.copy()
+  data.act[:] = 0.0
+  mujoco.mj_fwdActuation(model, data)
+  bias = data.actuator_force.copy()
+  data.act[:] = 1.0
+  mujoco.mj_fwdActuation(model, data)
+  gain = data.actuator_force - bias
+  data.act[:] = act
+  data.actuator_force[:] = force
+  return gain, bias
+
+
+def track_episode(task: registry.TaskSpec, args: argparse.Namespace) -> dict:
+  """One episode of `task` with the muscles following the reference's hand; its S, E, O and the hand's mean joint error."""
+  scene = load_task(task, mount=MountCfg(skin_mass=not args.no_skin_mass, servo_gain=args.servo_gain))
+  model = scene.model
+  scorer = Scorer(scene)
+  nsub = PhysicsCfg().nsubstep
+  dt = nsub * model.opt.timestep
+  muscles = np.flatnonzero(muscle_actuators(model))
+  narm = MYOHAND.narm
+  hand = np.arange(narm, MYOHAND.nrobot)
+  # The retargeted references bend some fingers up to 1.5 rad beyond the MyoHand's joint ranges (the little
+  # finger's abduction most); the PD law aims at the nearest posture the joints allow.
+  lo, hi = model.jnt_range[hand].T
+  reference = scene.reference_qpos.copy()
+  reference[:, hand] = np.clip(reference[:, hand], lo, hi)
+  last = len(reference) - 1
+  data = mujoco.MjData(model)
+  data.qpos[:] = scene.qpos_init
+  mujoco.mj_forward(model, data)
+  moment = np.zeros((model.nu, model.nv))
+
+  def frame(step: int) -> int:
+    # Before the pre-grasp's frame the reference is the hand's approach, which the episode never shows.
+    return min(max(step, scene.pregrasp_frame), last)
+
+  state = np.empty(mujoco.mj_stateSize(model, STATE))
+  pos_errs, rot_errs, hand_errs, start = [], [], [], time.perf_counter()
+  failed = False
+  for t in range(EPISODE):
+    k = frame(t + 1)
+    q_ref = reference[k, hand]
+    qvel_ref = (reference[k, hand] - reference[frame(t), hand]) / dt
+    pd = args.kp * (q_ref - data.qpos[hand]) + args.kd * (qvel_ref - data.qvel[hand])
+    torque = pd + (data.qfrc_bias - data.qfrc_passive)[hand]
+    mujoco.mju_sparse2dense(moment, data.actuator_moment, data.moment_rownnz, data.moment_rowadr, data.moment_colind)
+    gain, bias = muscle_force_affine(model, data)
+    lever = moment[muscles][:, hand].T  # (nhand, nmuscle): joint torque per unit muscle force
+    a = lever * gain[muscles][None]
+    b = torque - lever @ bias[muscles]
+    reg = np.sqrt(args.effort) * np.eye(len(muscles))
+    act = lsq_linear(np.vstack([a, reg]), np.concatenate([b, np.zeros(len(muscles))]), bounds=(0.0, 1.0)).x
+    ctrl = np.empty(model.nu)
+    ctrl[:narm] = reference[k, :narm]
+    ctrl[muscles] = np.clip(act, CTRL_LO, CTRL_HI)
+    data.ctrl[:] = ctrl
+    for _ in range(nsub):
+      mujoco.mj_step(model, data)
+    mujoco.mj_getState(model, data, state, STATE)
+    terms = scorer.terms(state[None], np.array([t + 1]))
+    pos_errs.append(float(terms["pos_err"][0]))
+    rot_errs.append(float(terms["rot_err"][0]))
+    hand_errs.append(float(np.abs(data.qpos[hand] - reference[frame(t + 1), hand]).mean()))
+    if terms["failed"][0]:
+      failed = True
+      break
+  pos = np.array(pos_errs)
+  return {
+    "S": float(np.sum(pos < SUCCESS) / EPISODE),
+    "E": float(pos.mean()),
+    "O": float(np.mean(rot_errs)),
+    "steps": len(pos_errs),
+    "ended_early": failed,
+    "pos_err": [round(p, 4) for p in pos_errs],
+    "hand_err": float(np.mean(hand_errs)),
+    "seconds": time.perf_counter() - start,
+  }
+
+
+def main() -> None:
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--tasks", nargs="*", default=["hammer-use1"])
+  parser.add_argument("--kp", type=float, default=2.0, help="PD stiffness of the hand joints (N m/rad)")
+  parser.add_argument("--kd", type=float, default=0.05, help="PD damping of the hand joints (N m s/rad)")
+  parser.add_argument("--effort", type=float, default=1e-4, help="weight of |act|^2 beside the torque residual")
+  parser.add_argument("--no-skin-mass", action="store_true", help="the mount's hidden skin mesh massless (sim/mount.py)")
+  parser.add_argument("--servo-gain", type=float, default=1.0, help="the mount's servos this many times as stiff")
+  parser.add_argument("--json", default="")
+  args = parser.parse_args()
+  rows = {}
+  print(f"{'task':22s} {'S':>6s} {'E (mm)':>7s} {'O (rad)':>8s} {'steps':>6s} {'hand (rad)':>10s}")
+  for task in registry.resolve(tuple(args.tasks)):
+    e = track_episode(task, args)
+    rows[task.name] = e
+    print(f"{task.name:22s} {e['S']:6.3f} {1e3 * e['E']:7.1f} {e['O']:8.2f} {e['steps']:6d} {e['hand_err']:10.3f}")
+  if args.json:
+    atomic_write_text(args.json, json.dumps({"args": vars(args), "tasks": rows}, indent=1))
+
+
+if __name__ == "__main__":
+  main()
