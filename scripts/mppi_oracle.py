@@ -75,6 +75,20 @@ class Scorer:
     return {"pos_err": pos_err, "rot_err": rot_err, "reward": reward, "failed": (pos_err >= FAIL) | (palm >= FAIL)}
 
 
+def episode_scores(pos_errs: list[float], rot_errs: list[float], failed: bool) -> dict:
+  """S, E, O of one episode as `myodex eval` scores it, from the object's errors at each step it lasted: S counts
+  the steps within 1 cm out of all 75, so a step after an early end is a failure."""
+  pos = np.array(pos_errs)
+  return {
+    "S": float(np.sum(pos < SUCCESS) / EPISODE),
+    "E": float(pos.mean()),
+    "O": float(np.mean(rot_errs)),
+    "steps": len(pos_errs),
+    "ended_early": failed,
+    "pos_err": [round(p, 4) for p in pos_errs],
+  }
+
+
 def plan_episode(task: registry.TaskSpec, args: argparse.Namespace, seed: int) -> dict:
   """One MPPI episode of `task`; its S, E, O and the seconds it took."""
   rng = np.random.default_rng(seed)
@@ -140,16 +154,7 @@ def plan_episode(task: registry.TaskSpec, args: argparse.Namespace, seed: int) -
     # Shift the plan by one step; the new last step keeps the muscles and takes the reference's arm pose.
     plan = np.concatenate([plan[1:], plan[-1:]], axis=0)
     plan[-1, :narm] = arm_at(t + 1 + args.horizon)
-  pos = np.array(pos_errs)
-  return {
-    "S": float(np.sum(pos < SUCCESS) / EPISODE),
-    "E": float(pos.mean()),
-    "O": float(np.mean(rot_errs)),
-    "steps": len(pos_errs),
-    "ended_early": failed,
-    "pos_err": [round(p, 4) for p in pos_errs],
-    "seconds": time.perf_counter() - start,
-  }
+  return {**episode_scores(pos_errs, rot_errs, failed), "seconds": time.perf_counter() - start}
 
 
 def main() -> None:

@@ -37,7 +37,7 @@ from myodex_warp.sim.scene import load_task
 from myodex_warp.tasks import registry
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mppi_oracle import EPISODE, FAIL, STATE, SUCCESS, Scorer  # noqa: E402
+from mppi_oracle import EPISODE, STATE, Scorer, episode_scores  # noqa: E402
 
 # The policy's muscle mapping is ctrl = sigmoid(5 (a - 0.5)) for a in [-1, 1]: these are the controls it reaches.
 CTRL_LO = 1.0 / (1.0 + np.exp(7.5))
@@ -116,14 +116,8 @@ def track_episode(task: registry.TaskSpec, args: argparse.Namespace) -> dict:
     if terms["failed"][0]:
       failed = True
       break
-  pos = np.array(pos_errs)
   return {
-    "S": float(np.sum(pos < SUCCESS) / EPISODE),
-    "E": float(pos.mean()),
-    "O": float(np.mean(rot_errs)),
-    "steps": len(pos_errs),
-    "ended_early": failed,
-    "pos_err": [round(p, 4) for p in pos_errs],
+    **episode_scores(pos_errs, rot_errs, failed),
     "hand_err": float(np.mean(hand_errs)),
     "seconds": time.perf_counter() - start,
   }
