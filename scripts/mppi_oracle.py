@@ -74,6 +74,17 @@ class Scorer:
     reward = np.exp(-50.0 * (pos_err + 0.1 * rot_err / np.pi)) + np.exp(-40.0 * palm) + lifted
     return {"pos_err": pos_err, "rot_err": rot_err, "reward": reward, "failed": (pos_err >= FAIL) | (palm >= FAIL)}
 
+  def control_step(self, data: mujoco.MjData, ctrl: np.ndarray, step: int) -> tuple[float, float, bool]:
+    """Applies `ctrl` (nu,) to `data` for one control step, the step'th (1-based) of the episode; the object's
+    position and orientation errors after it, and whether it failed MyoSuite's tests."""
+    data.ctrl[:] = ctrl
+    for _ in range(PhysicsCfg().nsubstep):
+      mujoco.mj_step(self.model, data)
+    state = np.empty(mujoco.mj_stateSize(self.model, STATE))
+    mujoco.mj_getState(self.model, data, state, STATE)
+    terms = self.terms(state[None], np.array([step]))
+    return float(terms["pos_err"][0]), float(terms["rot_err"][0]), bool(terms["failed"][0])
+
 
 def episode_scores(pos_errs: list[float], rot_errs: list[float], failed: bool) -> dict:
   """S, E, O of one episode as `myodex eval` scores it, from the object's errors at each step it lasted: S counts
@@ -141,15 +152,10 @@ def plan_episode(task: registry.TaskSpec, args: argparse.Namespace, seed: int) -
       weights = np.exp(-(cost - cost.min()) / args.temperature)
       weights /= weights.sum()
       plan = np.clip(plan + np.einsum("s,shu->hu", weights, actions - plan[None]), -1.0, 1.0)
-    data.ctrl[:] = controls(plan[0])
-    for _ in range(nsub):
-      mujoco.mj_step(model, data)
-    mujoco.mj_getState(model, data, state0, STATE)
-    terms = scorer.terms(state0[None], np.array([t + 1]))
-    pos_errs.append(float(terms["pos_err"][0]))
-    rot_errs.append(float(terms["rot_err"][0]))
-    if terms["failed"][0]:
-      failed = True
+    pos_err, rot_err, failed = scorer.control_step(data, controls(plan[0]), t + 1)
+    pos_errs.append(pos_err)
+    rot_errs.append(rot_err)
+    if failed:
       break
     # Shift the plan by one step; the new last step keeps the muscles and takes the reference's arm pose.
     plan = np.concatenate([plan[1:], plan[-1:]], axis=0)

@@ -37,7 +37,7 @@ from myodex_warp.sim.scene import load_task
 from myodex_warp.tasks import registry
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mppi_oracle import EPISODE, STATE, Scorer, episode_scores  # noqa: E402
+from mppi_oracle import EPISODE, Scorer, episode_scores  # noqa: E402
 
 # The policy's muscle mapping is ctrl = sigmoid(5 (a - 0.5)) for a in [-1, 1]: these are the controls it reaches.
 CTRL_LO = 1.0 / (1.0 + np.exp(7.5))
@@ -86,7 +86,6 @@ def track_episode(task: registry.TaskSpec, args: argparse.Namespace) -> dict:
     # Before the pre-grasp's frame the reference is the hand's approach, which the episode never shows.
     return min(max(step, scene.pregrasp_frame), last)
 
-  state = np.empty(mujoco.mj_stateSize(model, STATE))
   pos_errs, rot_errs, hand_errs, start = [], [], [], time.perf_counter()
   failed = False
   for t in range(EPISODE):
@@ -105,16 +104,11 @@ def track_episode(task: registry.TaskSpec, args: argparse.Namespace) -> dict:
     ctrl = np.empty(model.nu)
     ctrl[:narm] = reference[k, :narm]
     ctrl[muscles] = np.clip(act, CTRL_LO, CTRL_HI)
-    data.ctrl[:] = ctrl
-    for _ in range(nsub):
-      mujoco.mj_step(model, data)
-    mujoco.mj_getState(model, data, state, STATE)
-    terms = scorer.terms(state[None], np.array([t + 1]))
-    pos_errs.append(float(terms["pos_err"][0]))
-    rot_errs.append(float(terms["rot_err"][0]))
+    pos_err, rot_err, failed = scorer.control_step(data, ctrl, t + 1)
+    pos_errs.append(pos_err)
+    rot_errs.append(rot_err)
     hand_errs.append(float(np.abs(data.qpos[hand] - reference[frame(t + 1), hand]).mean()))
-    if terms["failed"][0]:
-      failed = True
+    if failed:
       break
   return {
     **episode_scores(pos_errs, rot_errs, failed),
