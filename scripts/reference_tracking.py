@@ -62,7 +62,8 @@ def muscle_force_affine(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.
 
 
 def track_episode(task: registry.TaskSpec, args: argparse.Namespace) -> dict:
-  """One episode of `task` with the muscles following the reference's hand; its S, E, O and the hand's mean joint error."""
+  """One episode of `task` with the muscles following the reference's hand: its S, E, O and the hand's mean
+  joint error (rad) against the reference's postures within the joint ranges."""
   scene = load_task(task, mount=MountCfg(skin_mass=not args.no_skin_mass, servo_gain=args.servo_gain))
   model = scene.model
   scorer = Scorer(scene)
@@ -107,7 +108,7 @@ def track_episode(task: registry.TaskSpec, args: argparse.Namespace) -> dict:
     pos_err, rot_err, failed = scorer.control_step(data, ctrl, t + 1)
     pos_errs.append(pos_err)
     rot_errs.append(rot_err)
-    hand_errs.append(float(np.abs(data.qpos[hand] - reference[frame(t + 1), hand]).mean()))
+    hand_errs.append(float(np.abs(data.qpos[hand] - q_ref).mean()))
     if failed:
       break
   return {
