@@ -26,10 +26,11 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+import torch
 from scipy.optimize import lsq_linear
 
 from myodex_warp.files import atomic_write_text
-from myodex_warp.mdp.actions import muscle_actuators
+from myodex_warp.mdp.actions import actions_to_ctrl, muscle_actuators
 from myodex_warp.sim.mount import MountCfg
 from myodex_warp.sim.physics import PhysicsCfg
 from myodex_warp.sim.robots import MYOHAND
@@ -39,9 +40,8 @@ from myodex_warp.tasks import registry
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mppi_oracle import EPISODE, Scorer, episode_scores  # noqa: E402
 
-# The policy's muscle mapping is ctrl = sigmoid(5 (a - 0.5)) for a in [-1, 1]: these are the controls it reaches.
-CTRL_LO = 1.0 / (1.0 + np.exp(7.5))
-CTRL_HI = 1.0 / (1.0 + np.exp(-2.5))
+# The muscle controls a policy reaches: its mapping of the actions -1 and 1.
+CTRL_LO, CTRL_HI = actions_to_ctrl(torch.tensor([-1.0, 1.0], dtype=torch.float64), torch.tensor(True)).tolist()
 
 
 def muscle_force_affine(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
