@@ -25,10 +25,11 @@ import time
 
 import mujoco
 import numpy as np
+import torch
 from mujoco import rollout
 
 from myodex_warp.files import atomic_write_text
-from myodex_warp.mdp.actions import muscle_actuators
+from myodex_warp.mdp.actions import actions_to_ctrl, muscle_actuators
 from myodex_warp.sim.mount import MountCfg
 from myodex_warp.sim.physics import PhysicsCfg
 from myodex_warp.sim.robots import MYOHAND
@@ -121,8 +122,8 @@ def plan_episode(task: registry.TaskSpec, args: argparse.Namespace, seed: int) -
     return arm_reference[min(max(step, scene.pregrasp_frame), len(arm_reference) - 1)]
 
   def controls(actions: np.ndarray) -> np.ndarray:
-    # MyoSuite's mapping (mdp/actions.py): a sigmoid for the muscles, the raw value for the arm's servos.
-    return np.where(muscle, 1.0 / (1.0 + np.exp(-5.0 * (actions - 0.5))), actions)
+    # The policy's own mapping (mdp/actions.py), in float64 as the planner samples.
+    return actions_to_ctrl(torch.from_numpy(actions), torch.from_numpy(muscle)).numpy()
 
   plan = np.full((args.horizon, model.nu), args.muscle_start)
   for h in range(args.horizon):
