@@ -63,7 +63,8 @@ def muscle_force_affine(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.
 
 def track_episode(task: registry.TaskSpec, args: argparse.Namespace) -> dict:
   """One episode of `task` with the muscles following the reference's hand: its S, E, O and the hand's mean
-  joint error (rad) against the reference's postures within the joint ranges."""
+  joint error (rad) against the reference's postures within the joint ranges, and how far (rad) the reference's
+  postures from the pre-grasp's frame on lie beyond those ranges: the largest and the mean over joints and frames."""
   scene = load_task(task, mount=MountCfg(skin_mass=not args.no_skin_mass, servo_gain=args.servo_gain))
   model = scene.model
   scorer = Scorer(scene)
@@ -76,6 +77,8 @@ def track_episode(task: registry.TaskSpec, args: argparse.Namespace) -> dict:
   # finger's abduction most); the PD law aims at the nearest posture the joints allow.
   lo, hi = model.jnt_range[hand].T
   reference = scene.reference_qpos.copy()
+  postures = reference[scene.pregrasp_frame :, hand]
+  beyond = np.maximum(lo - postures, 0.0) + np.maximum(postures - hi, 0.0)
   reference[:, hand] = np.clip(reference[:, hand], lo, hi)
   last = len(reference) - 1
   data = mujoco.MjData(model)
@@ -114,6 +117,8 @@ def track_episode(task: registry.TaskSpec, args: argparse.Namespace) -> dict:
   return {
     **episode_scores(pos_errs, rot_errs, failed),
     "hand_err": float(np.mean(hand_errs)),
+    "beyond_range_max": float(beyond.max()),
+    "beyond_range_mean": float(beyond.mean()),
     "seconds": time.perf_counter() - start,
   }
 
@@ -129,11 +134,11 @@ def main() -> None:
   parser.add_argument("--json", default="")
   args = parser.parse_args()
   rows = {}
-  print(f"{'task':22s} {'S':>6s} {'E (mm)':>7s} {'O (rad)':>8s} {'steps':>6s} {'hand (rad)':>10s}")
+  print(f"{'task':22s} {'S':>6s} {'E (mm)':>7s} {'O (rad)':>8s} {'steps':>6s} {'hand (rad)':>10s} {'beyond range max/mean (rad)':>28s}")
   for task in registry.resolve(tuple(args.tasks)):
     e = track_episode(task, args)
     rows[task.name] = e
-    print(f"{task.name:22s} {e['S']:6.3f} {1e3 * e['E']:7.1f} {e['O']:8.2f} {e['steps']:6d} {e['hand_err']:10.3f}")
+    print(f"{task.name:22s} {e['S']:6.3f} {1e3 * e['E']:7.1f} {e['O']:8.2f} {e['steps']:6d} {e['hand_err']:10.3f} {e['beyond_range_max']:19.2f} / {e['beyond_range_mean']:.3f}")
   if args.json:
     atomic_write_text(args.json, json.dumps({"args": vars(args), "tasks": rows}, indent=1))
 
