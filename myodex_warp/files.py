@@ -14,10 +14,13 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
 
   The temporary name is unique, so processes writing the same path at once never share one; it is removed if
   `write` fails or the process is interrupted. The directory is synced too, for the rename to be durable.
+  The file gets the mode a plain `open` would give it (an existing file's own, else 0o666 less the umask), since
+  `mkstemp` creates it readable by its owner alone and run directories are often shared by a group.
   """
   path = Path(path)
   fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
   try:
+    os.fchmod(fd, _mode_for(path))
     with os.fdopen(fd, "wb") as f:
       write(f)
       f.flush()
@@ -31,6 +34,17 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
   finally:
     os.close(directory)
   return path
+
+
+def _mode_for(path: Path) -> int:
+  """The permission bits `open(path, "w")` would leave: the existing file's, else 0o666 less the umask."""
+  try:
+    return path.stat().st_mode & 0o7777
+  except FileNotFoundError:
+    # The umask can only be read by setting it; it is put back at once.
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

@@ -291,6 +291,21 @@ def test_interrupted_checkpoint_write_keeps_last_good(tmp_path, monkeypatch):
   assert [p.name for p in tmp_path.iterdir()] == ["latest.pt"]
 
 
+def test_checkpoint_write_gets_the_mode_of_a_plain_open(tmp_path):
+  # Under umask 027 a new file opened for writing is rw-r----- (0o640); mkstemp alone would leave rw------- (0o600).
+  old = os.umask(0o027)
+  try:
+    path = runner_lib.atomic_save({"iter": 1}, tmp_path / "latest.pt")
+  finally:
+    os.umask(old)
+  assert path.stat().st_mode & 0o777 == 0o640
+  # A file that exists keeps its own mode across the rename.
+  path.chmod(0o664)
+  runner_lib.atomic_save({"iter": 2}, path)
+  assert path.stat().st_mode & 0o777 == 0o664
+  assert torch.load(path)["iter"] == 2
+
+
 def test_multitask_script_subprocess(tmp_path):
   args = tiny_args(tmp_path, "smoke", tasks=("cup-drink1",), iterations=1)
   out = subprocess.run([sys.executable, "train/multitask.py", *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
