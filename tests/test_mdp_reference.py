@@ -17,6 +17,9 @@ import numpy as np
 import pytest
 import torch
 
+from myodex_warp.envs.config import EnvCfg
+from myodex_warp.envs.myodex_env import MyoDexEnv
+from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp import math as mdp_math
 from myodex_warp.mdp import observations, rewards, terminations
 from myodex_warp.mdp.context import TaskTable, step_context
@@ -392,6 +395,26 @@ def test_resting_object_is_above_its_target_as_in_myosuite(task, com_above_mm):
   init = np.asarray(scene.reference.object_init)[:3]
   np.testing.assert_allclose(data.xpos[scene.object_body] - init, [0.0, 0.0, 0.035], atol=1e-9)
   assert 1000 * (data.xipos[scene.object_body][2] - init[2]) == pytest.approx(com_above_mm, abs=0.05)
+
+
+def test_fingertips_to_object_in_the_pregrasp_of_hammer_use1():
+  """exp(-20 × mean distance of the five distal phalanges' COMs to the object's COM), from MuJoCo C's xipos of the
+  pre-grasp, against the env's term on the same state."""
+  scene = load_task("hammer-use1")
+  data = mujoco.MjData(scene.model)
+  data.qpos[:] = scene.qpos_init
+  mujoco.mj_forward(scene.model, data)
+  tips = [scene.model.body(b).id for b in ("distal_thumb", "distph2", "distph3", "distph4", "distph5")]
+  distance = np.linalg.norm(data.xipos[tips] - data.xipos[scene.object_body], axis=1).mean()
+  env = MyoDexEnv(EnvCfg(tasks=("hammer-use1",), num_envs=2, rewards=rewards.RewardCfg(weights={"fingertips_to_object": 1.0})))
+  env.reset()
+  ctx = env._context()
+  np.testing.assert_allclose(rewards.fingertips_to_object(ctx).numpy(), np.exp(-20.0 * distance), rtol=1e-5)
+  # The fingers of the pre-grasp lie 3-10 cm from the hammer's COM: the term is neither 0 nor 1 there.
+  assert 0.03 < distance < 0.1
+  without_points = SimpleNamespace(hand_points=torch.zeros(2, 0, 3), obj_pos=torch.zeros(2, 3))
+  with pytest.raises(MyoDexError, match="point bodies"):
+    rewards.fingertips_to_object(without_points)
 
 
 def test_object_approach_is_a_wide_kernel_of_the_position_error():

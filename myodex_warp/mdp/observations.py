@@ -137,9 +137,10 @@ def task_onehot(o: ObsInput) -> torch.Tensor:
 
 
 def hand_points(o: ObsInput) -> torch.Tensor:
-  """(nworld, 3 P) world positions of the robot's point bodies (TCDM's wrist and finger points of the Adroit)."""
+  """(nworld, 3 P) world positions of the robot's point bodies (TCDM's wrist and finger points of the Adroit, the
+  MyoHand's distal phalanges)."""
   if o.ctx.hand_points.shape[1] == 0:
-    raise MyoDexError("the hand_points observation needs a robot with point bodies (the Adroit); leave it out of env.observations")
+    raise MyoDexError("the hand_points observation needs a robot with point bodies (Robot.point_bodies); leave it out of env.observations")
   return o.ctx.hand_points.flatten(1)
 
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp import math as mdp_math
 from myodex_warp.mdp.context import StepContext, hand_reference
 
@@ -47,6 +48,19 @@ def hand_object_proximity(ctx: StepContext, scale: float = 40.0) -> torch.Tensor
   return torch.exp(-scale * ctx.hand_obj_dist)
 
 
+def fingertips_to_object(ctx: StepContext, scale: float = 20.0) -> torch.Tensor:
+  """exp(-scale × the mean over the robot's hand points of ‖p − p_obj‖): the fingers close on the object.
+
+  A grasp has to be found before the object can follow its target, and random muscle actions from the
+  pre-grasp lift no object (docs/training.md, "What exploration finds"); this term rises as the fingers
+  close around the object's COM, before any lift. The MyoHand's points are its five distal phalanges
+  (`sim/robots.py`). Weight 0 in MyoSuite."""
+  if ctx.hand_points.shape[1] == 0:
+    raise MyoDexError("the fingertips_to_object reward needs a robot with point bodies (Robot.point_bodies); give it weight 0")
+  distance = torch.linalg.vector_norm(ctx.hand_points - ctx.obj_pos[:, None], dim=-1).mean(-1)
+  return torch.exp(-scale * distance)
+
+
 def lift_bonus(ctx: StepContext) -> torch.Tensor:
   """1 when the target and the object are both at least 2 cm above the object's resting height."""
   return ((ctx.target_pos[:, 2] >= ctx.lift_z) & (ctx.obj_pos[:, 2] >= ctx.lift_z)).float()
@@ -72,6 +86,7 @@ TERMS: dict[str, Callable[..., torch.Tensor]] = {
   "object_approach": object_approach,
   "object_mimic": object_mimic,
   "hand_object_proximity": hand_object_proximity,
+  "fingertips_to_object": fingertips_to_object,
   "lift_bonus": lift_bonus,
   "hand_pose_tracking": hand_pose_tracking,
   "muscle_effort": muscle_effort,
@@ -84,6 +99,7 @@ def _myosuite_weights() -> dict[str, float]:
     "object_tracking": 1.0,
     "object_approach": 0.0,
     "hand_object_proximity": 1.0,
+    "fingertips_to_object": 0.0,
     "lift_bonus": 1.0,
     "hand_pose_tracking": 0.0,
     "muscle_effort": 0.0,

@@ -41,10 +41,21 @@ class Robot:
   """Whether the robot's degrees of freedom get `qfrc_applied = qfrc_bias` at the start of every control step,
   held for its physics steps: TCDM's compensation of the hand's gravity and Coriolis forces (`sim/physics`)."""
   point_bodies: tuple[str, ...] = ()
-  """Bodies whose positions the `hand_points` observation shows (TCDM's hand points)."""
+  """Bodies whose COMs the step context holds (`hand_points`): what the `hand_points` observation shows and the
+  `fingertips_to_object` reward term measures from the object."""
 
 
-MYOHAND = Robot(name="myohand", nrobot=29, narm=6, nu=45, palm_body="lunate", control="myosuite", bias_compensation=False)
+MYOHAND = Robot(
+  name="myohand",
+  nrobot=29,
+  narm=6,
+  nu=45,
+  palm_body="lunate",
+  control="myosuite",
+  bias_compensation=False,
+  # The distal phalanges of the thumb and the four fingers.
+  point_bodies=("distal_thumb", "distph2", "distph3", "distph4", "distph5"),
+)
 
 ADROIT = Robot(
   name="adroit",
