@@ -13,13 +13,20 @@ Printed per task: the object's rise over its height at an episode's first step (
 episodes' highest), the share of episodes that raise it 2 cm or more, the share of steps that earn the lift bonus
 (object and target 2 cm above the object's rest) and the episodes' median length.
 
-    python scripts/exploration_lift.py --tasks hammer-use1 stamp-stamp1 cup-drink1 airplane-pass1 \\
-      --no-skin-mass --servo-gain 100 --json docs/bench/cpu_2026-12-19_exploration_lift.json
+`--search-generations G` asks instead what a search finds that noise does not: the cross-entropy method over one
+action held for a whole episode (the 39 muscles' and, with `--search-arm-std`, the arm's too), all worlds on one
+task at a time, each generation's elites scored by their steps within 2 cm of the target plus 10 × the object's
+rise in metres. Printed per generation: the highest rise, how many episodes rose 2 cm, and whether the fingertips'
+mean distance to the object after 10 steps (`fingertips_to_object`'s d) goes with the rise (their correlation).
+
+    python scripts/exploration_lift.py --no-skin-mass --servo-gain 100 --json docs/bench/cpu_2026-12-19_exploration_lift_stiff.json
+    python scripts/exploration_lift.py --tasks hammer-use1 --no-skin-mass --servo-gain 100 --search-generations 8
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 
@@ -113,6 +120,52 @@ def explore(env: MyoDexEnv, kind: str, std: float, rho: float, mean: float, step
   return out
 
 
+def search_held(env: MyoDexEnv, generations: int, elites: int, arm_std: float, seed: int) -> list[dict]:
+  """The cross-entropy method over one (nu,) action held for an episode, every world of `env` (one task) a
+  candidate; the arm's entries stay 0 when `arm_std` is 0."""
+  generator = torch.Generator().manual_seed(seed)
+  n, nu, narm = env.num_envs, env.num_actions, MYOHAND.narm
+  mean = torch.zeros(nu)
+  std = torch.ones(nu)
+  std[:narm] = arm_std
+  rows = []
+  for generation in range(generations):
+    actions = (mean + std * torch.randn(n, nu, generator=generator)).clamp(-1.0, 1.0)
+    env.reset(seed=seed + generation)
+    alive = torch.ones(n, dtype=torch.bool)
+    start_z, rise, near, tips = None, torch.zeros(n), torch.zeros(n), torch.zeros(n)
+    for step in range(env.max_episode_length):
+      # A world whose episode has ended restarts at the pre-grasp; it keeps the score its first episode made.
+      result = env.step(actions)
+      ctx = result.ctx
+      z = ctx.obj_pos[:, 2]
+      start_z = z.clone() if start_z is None else start_z
+      rise = torch.where(alive, torch.maximum(rise, z - start_z), rise)
+      near += (alive & (ctx.pos_err < 0.02)).float()
+      if step == 9:
+        tips = torch.linalg.vector_norm(ctx.hand_points - ctx.obj_pos[:, None], dim=-1).mean(-1)
+      alive &= ~(result.terminated | result.time_out)
+      if not alive.any():
+        break
+    elite = torch.argsort(near + 10.0 * rise, descending=True)[:elites]
+    rows.append(
+      {
+        "generation": generation,
+        "rise_max_m": float(rise.max()),
+        "lifted_2cm": int((rise >= 0.02).sum()),
+        "near_steps_max": int(near.max()),
+        "fingertips_m_elite": float(tips[elite].mean()),
+        "fingertips_m_all": float(tips.mean()),
+        "corr_fingertips_rise": float(np.corrcoef(tips.numpy(), rise.numpy())[0, 1]),
+      }
+    )
+    mean = actions[elite].mean(0)
+    std = actions[elite].std(0) + 0.05
+    if arm_std == 0.0:
+      std[:narm] = 0.0
+  return rows
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--tasks", nargs="*", default=["hammer-use1", "stamp-stamp1", "cup-drink1", "airplane-pass1"])
@@ -126,6 +179,9 @@ def main() -> None:
   parser.add_argument("--servo-gain", type=float, default=1.0, help="the mount's servos this many times as stiff")
   parser.add_argument("--threads", type=int, default=2)
   parser.add_argument("--seed", type=int, default=0)
+  parser.add_argument("--search-generations", type=int, default=0, help="CEM over held actions instead of noise")
+  parser.add_argument("--search-elites", type=int, default=8)
+  parser.add_argument("--search-arm-std", type=float, default=0.0, help="the arm's initial std in the search (0: arm at 0)")
   parser.add_argument("--json", default="")
   args = parser.parse_args()
   noises = [(spec, *parse_noise(spec)) for spec in args.noise]
@@ -136,6 +192,22 @@ def main() -> None:
     mount=MountCfg(skin_mass=not args.no_skin_mass, servo_gain=args.servo_gain),
     actions=ActionCfg(arm=args.arm, arm_scale=args.arm_scale),
   )
+  if args.search_generations:
+    searches = {}
+    for task in args.tasks:
+      env = MyoDexEnv(dataclasses.replace(cfg, tasks=(task,)))
+      searches[task] = search_held(env, args.search_generations, args.search_elites, args.search_arm_std, args.seed)
+      for r in searches[task]:
+        print(
+          f"{task:20s} generation {r['generation']}: highest rise {100 * r['rise_max_m']:4.1f} cm, {r['lifted_2cm']} of "
+          f"{args.worlds} rose 2 cm, at most {r['near_steps_max']} steps within 2 cm; fingertips after 10 steps "
+          f"{100 * r['fingertips_m_elite']:.1f} cm (elites) / {100 * r['fingertips_m_all']:.1f} cm (all), "
+          f"correlation with the rise {r['corr_fingertips_rise']:+.2f}",
+          flush=True,
+        )
+    if args.json:
+      atomic_write_text(args.json, json.dumps({"args": vars(args), "search": searches}, indent=1))
+    return
   env = MyoDexEnv(cfg)
   rows = {}
   for spec, kind, std, rho in noises:
