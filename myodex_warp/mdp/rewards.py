@@ -53,8 +53,8 @@ def fingertips_to_object(ctx: StepContext, scale: float = 20.0) -> torch.Tensor:
 
   A grasp has to be found before the object can follow its target, and random muscle actions from the
   pre-grasp lift no object (docs/training.md, "What exploration finds"); this term rises as the fingers
-  close around the object's COM, before any lift. The MyoHand's points are its five distal phalanges
-  (`sim/robots.py`). Weight 0 in MyoSuite."""
+  close around the object's COM, before any lift. The MyoHand's points are its five distal phalanges, the
+  Adroit's TCDM's 16 hand points (the wrist and three on each finger; `sim/robots.py`). Weight 0 in MyoSuite."""
   if ctx.hand_points.shape[1] == 0:
     raise MyoDexError("the fingertips_to_object reward needs a robot with point bodies (Robot.point_bodies); give it weight 0")
   distance = torch.linalg.vector_norm(ctx.hand_points - ctx.obj_pos[:, None], dim=-1).mean(-1)
