@@ -184,7 +184,10 @@ def main() -> None:
   parser.add_argument("--search-arm-std", type=float, default=0.0, help="the arm's initial std in the search (0: arm at 0)")
   parser.add_argument("--json", default="")
   args = parser.parse_args()
-  noises = [(spec, *parse_noise(spec)) for spec in args.noise]
+  try:
+    noises = [(spec, *parse_noise(spec)) for spec in args.noise]
+  except MyoDexError as e:
+    parser.error(str(e))
   cfg = EnvCfg(
     tasks=tuple(args.tasks),
     num_envs=args.worlds,
@@ -192,12 +195,13 @@ def main() -> None:
     mount=MountCfg(skin_mass=not args.no_skin_mass, servo_gain=args.servo_gain),
     actions=ActionCfg(arm=args.arm, arm_scale=args.arm_scale),
   )
+  results: dict[str, dict] = {}
   if args.search_generations:
-    searches = {}
     for task in args.tasks:
       env = MyoDexEnv(dataclasses.replace(cfg, tasks=(task,)))
-      searches[task] = search_held(env, args.search_generations, args.search_elites, args.search_arm_std, args.seed)
-      for r in searches[task]:
+      rows = search_held(env, args.search_generations, args.search_elites, args.search_arm_std, args.seed)
+      results.setdefault("search", {})[task] = rows
+      for r in rows:
         print(
           f"{task:20s} generation {r['generation']}: highest rise {100 * r['rise_max_m']:4.1f} cm, {r['lifted_2cm']} of "
           f"{args.worlds} rose 2 cm, at most {r['near_steps_max']} steps within 2 cm; fingertips after 10 steps "
@@ -205,23 +209,23 @@ def main() -> None:
           f"correlation with the rise {r['corr_fingertips_rise']:+.2f}",
           flush=True,
         )
-    if args.json:
-      atomic_write_text(args.json, json.dumps({"args": vars(args), "search": searches}, indent=1))
-    return
-  env = MyoDexEnv(cfg)
-  rows = {}
-  for spec, kind, std, rho in noises:
-    rows[spec] = explore(env, kind, std, rho, args.mean, args.steps, args.seed)
-    for task, r in rows[spec].items():
-      print(
-        f"{spec:12s} {task:20s} rise p50 {100 * r['rise_median_m']:5.1f} p90 {100 * r['rise_p90_m']:5.1f} cm  "
-        f"lifted 2 cm {r['lifted_2cm']:.2f} of {r['episodes']}  lift bonus {r['lift_bonus_steps']:.3f} of steps  "
-        f"length {r['length_median']:.0f}",
-        flush=True,
-      )
+  else:
+    env = MyoDexEnv(cfg)
+    for spec, kind, std, rho in noises:
+      rows = explore(env, kind, std, rho, args.mean, args.steps, args.seed)
+      results.setdefault("noise", {})[spec] = rows
+      for task, r in rows.items():
+        if not r["episodes"]:
+          print(f"{spec:12s} {task:20s} no episode ended within {args.steps} steps", flush=True)
+          continue
+        print(
+          f"{spec:12s} {task:20s} rise p50 {100 * r['rise_median_m']:5.1f} p90 {100 * r['rise_p90_m']:5.1f} cm  "
+          f"lifted 2 cm {r['lifted_2cm']:.2f} of {r['episodes']}  lift bonus {r['lift_bonus_steps']:.3f} of steps  "
+          f"length {r['length_median']:.0f}",
+          flush=True,
+        )
   if args.json:
-    atomic_write_text(args.json, json.dumps({"args": vars(args), "noise": rows}, indent=1))
-
+    atomic_write_text(args.json, json.dumps({"args": vars(args), **results}, indent=1))
 
 if __name__ == "__main__":
   main()
