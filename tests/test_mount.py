@@ -11,16 +11,20 @@ from dataclasses import asdict
 import mujoco
 import numpy as np
 import pytest
+import torch
 
 from myodex_warp.analysis.report import load_eval
 from myodex_warp.envs.config import EnvCfg
 from myodex_warp.envs.myodex_env import MyoDexEnv
+from myodex_warp.envs.rsl_rl import RslRlVecEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.sim.mount import MountCfg
 from myodex_warp.sim.physics import PhysicsCfg
 from myodex_warp.sim.scene import load_task
-from myodex_warp.training.evaluate import eval_document
-from myodex_warp.training.runner import env_cfg_from_infos
+from myodex_warp.training import rollout
+from myodex_warp.training.evaluate import eval_document, load_policy
+from myodex_warp.training.finetune import SHIPPED_PRIOR
+from myodex_warp.training.runner import env_cfg_from_infos, load_checkpoint
 
 STIFF = MountCfg(skin_mass=False, servo_gain=100.0)
 ARM_DOFS = slice(0, 6)
@@ -121,3 +125,39 @@ def test_the_mount_is_named_in_a_few_words():
   assert MountCfg().describe() == "MyoSuite"
   assert STIFF.describe() == "massless skin, servos x100"
   assert MountCfg(servo_gain=30).describe() == "servos x30"
+
+
+def _stiff_residual_checkpoint(tmp_path) -> str:
+  """The shipped prior's weights under infos that say it was trained on the stiff mount with the residual arm."""
+  data = load_checkpoint(SHIPPED_PRIOR)
+  data["infos"]["env"] = {**data["infos"]["env"], "mount": asdict(STIFF), "actions": {"arm": "residual", "arm_scale": 0.2}}
+  path = tmp_path / "stiff.pt"
+  torch.save(data, path)
+  return str(path)
+
+
+def test_a_rollout_of_a_checkpoint_steps_its_mount_as_its_evaluation_does(tmp_path):
+  checkpoint = _stiff_residual_checkpoint(tmp_path)
+  args = rollout.RolloutArgs(task="hammer-use1", steps=5, num_envs=2, physics="mujoco", policy=checkpoint, out=str(tmp_path / "r.npz"))
+  env = rollout.rollout_env(args, 2, args.policy_name)
+  np.testing.assert_array_equal(env.model.actuator_gainprm[:6, 0], [17500, 17500, 17500, 15000, 15000, 15000])
+  recorded = np.load(rollout.main(args))
+  # The same five steps as evaluation takes them: its env, its actor's mean actions.
+  data = load_checkpoint(checkpoint)
+  eval_env = MyoDexEnv(env_cfg_from_infos(data["infos"], tasks=("hammer-use1",), num_envs=2, physics=PhysicsCfg(backend="mujoco")))
+  actor = load_policy(data, eval_env, checkpoint)
+  vec = RslRlVecEnv(eval_env)
+  obs = vec.reset()
+  qpos = []
+  with torch.inference_mode():
+    for _ in range(5):
+      obs, _, _, _ = vec.step(actor(obs))
+      qpos.append(eval_env.physics.qpos.cpu().numpy().copy())
+  np.testing.assert_allclose(recorded["qpos"], np.stack(qpos), atol=1e-9)
+
+
+def test_a_checkpoint_refuses_an_env_on_another_mount(tmp_path):
+  checkpoint = _stiff_residual_checkpoint(tmp_path)
+  env = rollout.rollout_env(rollout.RolloutEnvArgs(task="hammer-use1", physics="mujoco"), 2)
+  with pytest.raises(MyoDexError, match=r"trained on the arm mount .*servo_gain=100.0.* and the env has .*servo_gain=1.0"):
+    rollout.make_policy(env, checkpoint)

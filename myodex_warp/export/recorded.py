@@ -57,6 +57,6 @@ def record(args: RecordedArgs) -> Recorded:
     raise MyoDexError(f"--worlds must be at least 1, got {args.worlds}")
   if args.steps < 1:
     raise MyoDexError(f"--steps must be at least 1, got {args.steps}")
-  env = rollout_env(args, args.worlds)
+  env = rollout_env(args, args.worlds, args.policy_name)
   rec = run_rollout(env, make_policy(env, args.policy_name, seed=args.seed), args.steps)
   return Recorded(env=env, policy=args.policy_name, arrays=rec.arrays())

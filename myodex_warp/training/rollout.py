@@ -8,6 +8,7 @@ actor).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,8 +59,15 @@ def make_policy(env: MyoDexEnv, policy: str, actions: str | None = None, seed: i
 
     data = load_checkpoint(policy)
     warn_other_targets(data["infos"], env.cfg.targets, f"checkpoint {policy}")
-    # The policy's actions mean what they meant in training: the env maps them as the checkpoint's did.
-    env.cfg.actions = env_cfg_from_infos(data["infos"]).actions
+    # The policy's actions mean what they meant in training only on the mount it was trained on (part of the
+    # compiled model, so `rollout_env` must build the env from the checkpoint) and under its action mapping.
+    trained = env_cfg_from_infos(data["infos"])
+    if env.cfg.mount != trained.mount:
+      raise MyoDexError(
+        f"checkpoint {policy} was trained on the arm mount {trained.mount} and the env has {env.cfg.mount}; "
+        "build the env with rollout_env(args, num_envs, policy=checkpoint)"
+      )
+    env.cfg.actions = trained.actions
     actor = load_policy(data, env, policy)
     return lambda obs: actor(TensorDict(obs, batch_size=[n], device=env.device))
   raise MyoDexError(f"unknown policy {policy!r}; accepted: zero, random, or a checkpoint file (.pt)")
@@ -164,8 +172,17 @@ class RolloutArgs(RolloutEnvArgs, PolicyArgs):
   """A .npy file of actions (nstep, num_envs, nu) or (nstep, nu), replayed instead of a policy."""
 
 
-def rollout_env(args: RolloutEnvArgs, num_envs: int) -> MyoDexEnv:
-  """The environment of `args` with `num_envs` worlds."""
+def rollout_env(args: RolloutEnvArgs, num_envs: int, policy: str = "") -> MyoDexEnv:
+  """The environment of `args` with `num_envs` worlds. For a checkpoint `policy` (.pt) it is the one the checkpoint
+  was trained in, as `myodex eval` builds it (`env_cfg_from_infos`: its arm mount, action mapping, observations
+  and physics options, the task's own starts and early ends), on `args.task` with `args.physics`'s backend."""
+  if Path(policy).suffix == ".pt":
+    from myodex_warp.training.runner import env_cfg_from_infos, load_checkpoint
+
+    base = env_cfg_from_infos(
+      load_checkpoint(policy)["infos"], args.targets, tasks=(args.task,), num_envs=num_envs, device=args.device, seed=args.seed, cache_dir=args.cache_dir
+    )
+    return MyoDexEnv(dataclasses.replace(base, physics=dataclasses.replace(base.physics, backend=args.physics)))
   targets = {"targets": args.targets} if args.targets else {}
   cfg = env_cfg(tasks=(args.task,), num_envs=num_envs, device=args.device, seed=args.seed, cache_dir=args.cache_dir, physics=PhysicsCfg(backend=args.physics), **targets)
   return MyoDexEnv(cfg)
@@ -174,7 +191,7 @@ def rollout_env(args: RolloutEnvArgs, num_envs: int) -> MyoDexEnv:
 def main(args: RolloutArgs) -> Path:
   if args.steps < 1:
     raise MyoDexError(f"--steps must be at least 1, got {args.steps}")
-  env = rollout_env(args, args.num_envs)
+  env = rollout_env(args, args.num_envs, args.policy_name)
   rec = run_rollout(env, make_policy(env, args.policy_name, args.actions, args.seed), args.steps)
   out = Path(args.out)
   out.parent.mkdir(parents=True, exist_ok=True)
