@@ -2,8 +2,8 @@
 
 A checkpoint is played back from the pre-grasp in the env it was trained in (`myodex rollout`'s, deterministic
 actions), one episode a world. Printed per world: the object COM's highest rise over its height in the pre-grasp,
-the steps that earn the lift bonus (object and target both 2 cm above the object's rest), the object's error at a
-few steps and the episode's length. A policy that holds the object still scores the same S as one that lifts it
+the steps that earn the lift bonus (object and target both 2 cm above the object's rest), the object's error and
+the robot's hand points' mean distance to it (`fingertips_to_object`'s d) at a few steps, and the episode's length. A policy that holds the object still scores the same S as one that lifts it
 beside its target; this tells them apart.
 
     python scripts/lift_playback.py --checkpoint docs/bench/h200_2026-12-19_recipe_round1/ham_stiff/latest.pt \\
@@ -43,11 +43,13 @@ def main() -> None:
     start_z = float(data.xipos[scene.object_body, 2])
     done = np.nonzero(arrays["done"][:, w])[0]
     length = int(done[0]) + 1 if len(done) else steps
-    heights = []
+    points = [scene.model.body(b).id for b in env.robot.point_bodies]
+    heights, fingertips = [], []
     for t in range(length):
       data.qpos[:] = arrays["qpos"][t, w]
       mujoco.mj_kinematics(scene.model, data)
       heights.append(float(data.xipos[scene.object_body, 2]))
+      fingertips.append(float(np.linalg.norm(data.xipos[points] - data.xipos[scene.object_body], axis=1).mean()))
     lift = arrays.get("reward_lift_bonus", np.zeros_like(arrays["reward"]))[:length, w]
     row = {
       "task": scene.name,
@@ -56,9 +58,10 @@ def main() -> None:
       "rise_max_m": max(heights) - start_z,
       "lift_bonus_steps": int((lift > 0).sum()),
       "error_m": {str(t): float(arrays["pos_err"][t - 1, w]) for t in args.error_steps if t <= length},
+      "fingertips_m": {str(t): fingertips[t - 1] for t in args.error_steps if t <= length},
     }
     rows.append(row)
-    errors = ", ".join(f"step {t} {100 * e:.1f} cm" for t, e in row["error_m"].items())
+    errors = ", ".join(f"step {t} {100 * e:.1f} cm (fingertips {100 * row['fingertips_m'][t]:.1f})" for t, e in row["error_m"].items())
     print(
       f"{row['task']:20s} world {w}: highest rise {100 * row['rise_max_m']:5.1f} cm, lift bonus on {row['lift_bonus_steps']} "
       f"of {length} steps; object error {errors}",
