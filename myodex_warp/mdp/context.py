@@ -226,6 +226,14 @@ def object_hinges(ctx: StepContext) -> slice:
   return slice(ctx.table.nrobot + 3, ctx.table.nrobot + 6)
 
 
+def hand_points(ctx: StepContext, user: str, remedy: str) -> torch.Tensor:
+  """`ctx.hand_points` (nworld, P, 3) for a term that needs them; a robot without point bodies is an error naming
+  `user` and what to do (`remedy`)."""
+  if ctx.hand_points.shape[1] == 0:
+    raise MyoDexError(f"{user} needs a robot with point bodies (Robot.point_bodies); {remedy}")
+  return ctx.hand_points
+
+
 def hand_reference(ctx: StepContext) -> slice:
   """The joints the hand reference `target_robot` describes: the first nref of qpos (none for TCDM's)."""
   return slice(0, ctx.target_robot.shape[-1])

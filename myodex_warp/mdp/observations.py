@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 import torch
 
 from myodex_warp.mdp import math as mdp_math
-from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp.context import StepContext, hand_reference, object_hinges, object_slides
+from myodex_warp.mdp.context import hand_points as context_hand_points
 
 
 @dataclass
@@ -139,9 +139,7 @@ def task_onehot(o: ObsInput) -> torch.Tensor:
 def hand_points(o: ObsInput) -> torch.Tensor:
   """(nworld, 3 P) world positions of the robot's point bodies (TCDM's wrist and finger points of the Adroit, the
   MyoHand's distal phalanges)."""
-  if o.ctx.hand_points.shape[1] == 0:
-    raise MyoDexError("the hand_points observation needs a robot with point bodies (Robot.point_bodies); leave it out of env.observations")
-  return o.ctx.hand_points.flatten(1)
+  return context_hand_points(o.ctx, "the hand_points observation", "leave it out of env.observations").flatten(1)
 
 
 def hand_obj_offset(o: ObsInput) -> torch.Tensor:

@@ -20,9 +20,8 @@ from dataclasses import dataclass, field
 
 import torch
 
-from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp import math as mdp_math
-from myodex_warp.mdp.context import StepContext, hand_reference
+from myodex_warp.mdp.context import StepContext, hand_points, hand_reference
 
 
 def object_tracking(ctx: StepContext, pos_scale: float = 50.0, rot_weight: float = 0.1) -> torch.Tensor:
@@ -55,9 +54,8 @@ def fingertips_to_object(ctx: StepContext, scale: float = 20.0) -> torch.Tensor:
   pre-grasp lift no object (docs/training.md, "What exploration finds"); this term rises as the fingers
   close around the object's COM, before any lift. The MyoHand's points are its five distal phalanges, the
   Adroit's TCDM's 16 hand points (the wrist and three on each finger; `sim/robots.py`). Weight 0 in MyoSuite."""
-  if ctx.hand_points.shape[1] == 0:
-    raise MyoDexError("the fingertips_to_object reward needs a robot with point bodies (Robot.point_bodies); give it weight 0")
-  distance = torch.linalg.vector_norm(ctx.hand_points - ctx.obj_pos[:, None], dim=-1).mean(-1)
+  points = hand_points(ctx, "the fingertips_to_object reward", "give it weight 0")
+  distance = torch.linalg.vector_norm(points - ctx.obj_pos[:, None], dim=-1).mean(-1)
   return torch.exp(-scale * distance)
 
 
