@@ -27,8 +27,8 @@ Policy = Callable[[dict[str, torch.Tensor]], torch.Tensor]
 def make_policy(env: MyoDexEnv, policy: str, actions: str | None = None, seed: int = 0) -> Policy:
   """The policy named by `policy` (zero, random or a checkpoint path), or the actions stored in `actions`.
 
-  A checkpoint also sets `env`'s action mapping to the one it was trained with, and warns when the env's
-  targets are not the ones it was trained on.
+  A checkpoint needs `env` on the arm mount and action mapping it was trained with (`rollout_env` builds it so),
+  and warns when the env's targets are not the ones it was trained on.
   """
   n, nu = env.num_envs, env.num_actions
   if actions is not None:
@@ -59,15 +59,14 @@ def make_policy(env: MyoDexEnv, policy: str, actions: str | None = None, seed: i
 
     data = load_checkpoint(policy)
     warn_other_targets(data["infos"], env.cfg.targets, f"checkpoint {policy}")
-    # The policy's actions mean what they meant in training only on the mount it was trained on (part of the
-    # compiled model, so `rollout_env` must build the env from the checkpoint) and under its action mapping.
+    # The policy's actions mean what they meant in training only on the mount it was trained on and under its
+    # action mapping; every caller builds its env from the checkpoint (`rollout_env`, `env_cfg_from_infos`).
     trained = env_cfg_from_infos(data["infos"])
-    if env.cfg.mount != trained.mount:
+    if (env.cfg.mount, env.cfg.actions) != (trained.mount, trained.actions):
       raise MyoDexError(
-        f"checkpoint {policy} was trained on the arm mount {trained.mount} and the env has {env.cfg.mount}; "
-        "build the env with rollout_env(args, num_envs, policy=checkpoint)"
+        f"checkpoint {policy} was trained on the arm mount {trained.mount} with actions {trained.actions}, and the env "
+        f"has {env.cfg.mount} with {env.cfg.actions}; build the env with rollout_env(args, num_envs, policy=checkpoint)"
       )
-    env.cfg.actions = trained.actions
     actor = load_policy(data, env, policy)
     return lambda obs: actor(TensorDict(obs, batch_size=[n], device=env.device))
   raise MyoDexError(f"unknown policy {policy!r}; accepted: zero, random, or a checkpoint file (.pt)")
