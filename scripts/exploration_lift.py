@@ -61,9 +61,7 @@ def explore(env: MyoDexEnv, kind: str, std: float, rho: float, mean: float, step
   n, nu, narm = env.num_envs, env.num_actions, MYOHAND.narm
 
   def draw(rows: int) -> torch.Tensor:
-    x = torch.randn(rows, nu, generator=generator)
-    x[:, :narm] = 0.0
-    return x
+    return torch.randn(rows, nu, generator=generator)
 
   def muscles(a: torch.Tensor) -> torch.Tensor:
     # The arm's actions stay 0: the residual arm then follows the reference.
