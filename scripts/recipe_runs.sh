@@ -5,7 +5,9 @@
 #   RUNS="NAME:FLAGS;NAME:FLAGS" STOP_AT=SECONDS bash scripts/recipe_runs.sh OUT
 #
 # RUNS   ';'-separated runs, each a name and the flags it adds to the gpu preset of train/multitask.py, e.g.
-#        "base:;rsi:--env.reference-starts 0.5". A run whose directory already holds latest.pt resumes from it.
+#        "base:;rsi:--env.reference-starts 0.5". A run whose flags name `--prior CHECKPOINT` starts from that
+#        checkpoint's weights with train/finetune.py (one task, in a run of its own with its own config). A run whose
+#        directory already holds latest.pt resumes from it.
 # STOP_AT  training stops this many seconds after the script started (default 420), leaving time to evaluate;
 #        a checkpoint is written every SAVE_INTERVAL iterations (default 5), so a stop loses at most that much.
 # RUN_ROOT keeps the run directories on the machine for a later call to resume (default runs/recipes).
@@ -18,6 +20,8 @@ root=${RUN_ROOT:-runs/recipes}
 mkdir -p "$res" "$root"
 export MYODEX_WARP_CACHE=$PWD/.device-cache PYTHONUNBUFFERED=1 WARP_CACHE_PATH=$PWD/.warp-cache
 IFS=';' read -ra runs <<< "${RUNS:?set RUNS}"
+# The fine-tuning script for a run that starts from a checkpoint, the multi-task one otherwise.
+script() { case " $1 " in *" --prior "*) echo train/finetune.py ;; *) echo train/multitask.py ;; esac; }
 log() { echo "== $(date -u +%H:%M:%S) $*" | tee -a "$res/log.txt"; }
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$res/gpu.txt"
 # A fresh machine compiles MuJoCo Warp's kernels for minutes; one short run fills the kernel cache first, so
@@ -26,7 +30,7 @@ nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$res/gpu
 if [ ! -f .warp-cache/warmed ]; then
   first=${runs[0]}
   log "compiling the kernels ($(find .warp-cache -name '*.cubin' 2>/dev/null | wc -l) compiled ahead)"
-  python train/multitask.py --device cuda --preset gpu --env.num-envs 512 --runner.num-steps-per-env 2 \
+  python "$(script "${first#*:}")" --device cuda --preset gpu --env.num-envs 512 --runner.num-steps-per-env 2 \
     --runner.max-samples 0 --runner.max-iterations 1 --runner.log-root /tmp/warm --runner.run-name warm ${first#*:} \
     > "$res/warm.log" 2>&1 || { tail -n 20 "$res/warm.log"; exit 1; }
   touch .warp-cache/warmed
@@ -38,7 +42,7 @@ for r in "${runs[@]}"; do
   name=${r%%:*}
   resume=()
   [ -f "$root/$name/latest.pt" ] && resume=(--resume "$root/$name")
-  timeout "$budget" python train/multitask.py --device cuda --preset gpu --runner.max-samples 1000000000 \
+  timeout "$budget" python "$(script "${r#*:}")" --device cuda --preset gpu --runner.max-samples 1000000000 \
     --runner.save-interval "${SAVE_INTERVAL:-5}" --runner.log-root "$root" --runner.run-name "$name" ${r#*:} "${resume[@]}" \
     > "$res/train_$name.log" 2>&1 &
 done
