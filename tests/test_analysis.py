@@ -312,6 +312,8 @@ def _set_task(**fields):
     (_set_task(episodes=True), "'episodes' must be int"),
     (_set_task(error=-1), "'error' must not be negative"),
     (_set_task(iterations_to_solve=1.5), "'iterations_to_solve' must be int or null"),
+    (_set_task(lifted=1.25), "'lifted' must be in [0, 1], got 1.25"),
+    (lambda d: d["mean"].update(lifted="most"), "'lifted' must be float or null, got 'most'"),
     (lambda d: d["mean"].update(solved=0.5), "'solved' must be int"),
     (lambda d: d["mean"].update(solved=0), "'mean.solved' is 0 but 1 tasks are marked solved"),
     (lambda d: d["mean"].update(num_tasks=2), "'mean.num_tasks' is 2 but 1 tasks"),
@@ -403,7 +405,8 @@ def test_study_rows_name_the_flags_over_the_preset_and_the_latest_evaluation(tmp
   cfg.runner.run_name, cfg.device = "rsi", "cuda"
   config = dataclasses.asdict(cfg)
   early = _eval("prior", "rsi", {"cup-drink1": _task(0.4)})
-  late = _eval("prior", "rsi", {"cup-drink1": _task(0.85)})
+  late = _eval("prior", "rsi", {"cup-drink1": dict(_task(0.85), lifted=0.75)})
+  late["mean"]["lifted"] = 0.75
   early["samples"], late["samples"] = 196608, 393216
   noisy = dict(_eval("prior", "rsi", {"cup-drink1": _task(0.1)}, noise_mm=50.0), samples=393216)
   run = _study_run(tmp_path, "rsi", config, {"a.json": late, "b.json": early, "c.json": noisy})
@@ -429,8 +432,8 @@ def test_study_rows_name_the_flags_over_the_preset_and_the_latest_evaluation(tmp
   md = out.with_suffix(".md").read_text()
   flags = "--env.reference-starts 0.5 --env.physics.multiccd --env.physics.no-graph --env.actions.arm residual --ppo.gamma 0.99 --device cuda"
   assert f"| rsi | `--preset gpu {flags}` |" in md
-  assert "| NVIDIA H100 80GB HBM3 | 393.2k | 2.0 | 0.850 | 5.0 | 0.10 | 1/1 |" in md
-  assert "| cup-drink1 | 0.85 / 5 / 0.10 | — |" in md
+  assert "| NVIDIA H100 80GB HBM3 | 393.2k | 2.0 | 0.850 | 5.0 | 0.10 | 0.75 | 1/1 |" in md
+  assert "| cup-drink1 | 0.85 / 5 / 0.10 / 0.75 | — |" in md
   assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -322,8 +322,9 @@ def test_rotation_angle_is_myosuite_quat_diff2vel():
   np.testing.assert_allclose(actual32, expected, atol=1e-5)
 
 
-def _metric_step(errors, angles, flips=(False, False, False)) -> SimpleNamespace:
-  """A context of three worlds: position errors, and object rotations of `angles` about z from an identity target."""
+def _metric_step(errors, angles, flips=(False, False, False), heights=(0.0, 0.0, 0.0)) -> SimpleNamespace:
+  """A context of three worlds: position errors, object rotations of `angles` about z from an identity target, and
+  the object COM's `heights` against a lift-bonus height of 0.05 m."""
   angles = torch.tensor(angles, dtype=torch.float64)
   quat = torch.stack((torch.cos(angles / 2), torch.zeros(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64), torch.sin(angles / 2)), -1)
   quat = torch.where(torch.tensor(flips)[:, None], -quat, quat)
@@ -331,12 +332,15 @@ def _metric_step(errors, angles, flips=(False, False, False)) -> SimpleNamespace
     pos_err=torch.tensor(errors, dtype=torch.float32),
     obj_quat=quat.float(),
     target_quat=torch.tensor([[1.0, 0.0, 0.0, 0.0]] * 3),
+    obj_pos=torch.tensor([[0.1, 0.2, z] for z in heights]),
+    lift_z=torch.full((3,), 0.05),
   )
 
 
 def test_episode_metrics_hand_computed():
   """L = 4; worlds of tasks (0, 1, 1). World 0 and 2 time out at step 4, world 1 terminates at step 2 and then
-  runs a second episode (steps 3-6) that ends non-finite; the metrics of each pop are computed by hand."""
+  runs a second episode (steps 3-6) that ends non-finite; the metrics of each pop are computed by hand. World 0
+  lifts its object at step 3 only, world 1 in its second episode only, world 2 comes within 1 mm of the height."""
   metrics = EpisodeMetrics(nworld=3, ntask=2, episode_length=4, device="cpu")
   task = torch.tensor([0, 1, 1])
   valid = torch.ones(3, dtype=torch.bool)
@@ -346,14 +350,16 @@ def test_episode_metrics_hand_computed():
   w2 = [0.02, 0.008, 0.004, 0.0095]
   a0 = [0.1, 0.2, 0.3, 0.4]
   a1 = [0.5, 1.0, 2.0, 2.0]
+  z0 = [0.03, 0.04, 0.051, 0.02]
   for t in range(4):
-    metrics.accumulate(_metric_step([w0[t], w1[t], w2[t]], [a0[t], a1[t], 0.2], flips=(t == 1, t == 1, False)), valid)
+    step = _metric_step([w0[t], w1[t], w2[t]], [a0[t], a1[t], 0.2], flips=(t == 1, t == 1, False), heights=(z0[t], 0.01, 0.049))
+    metrics.accumulate(step, valid)
     if t == 1:
       metrics.finish(torch.tensor([False, True, False]), task, none)
   metrics.finish(torch.tensor([True, False, True]), task, none)
   out = metrics.pop(("a", "b"))
   assert out["a"] == pytest.approx(
-    {"episodes": 1, "success": 1.0, "error": np.mean(w0), "orientation": np.mean(a0), "solved": 1.0, "length": 4, "nonfinite": 0},
+    {"episodes": 1, "success": 1.0, "error": np.mean(w0), "orientation": np.mean(a0), "solved": 1.0, "length": 4, "lifted": 1.0, "nonfinite": 0},
     rel=1e-6,
   )
   # Task b: world 1's first episode (2 steps, 1 success of 4) and world 2's (3 successes of 4, not solved).
@@ -365,14 +371,16 @@ def test_episode_metrics_hand_computed():
       "orientation": (np.mean(a1[:2]) + 0.2) / 2,
       "solved": 0.0,
       "length": 3,
+      "lifted": 0.0,
       "nonfinite": 0,
     },
     rel=1e-6,
   )
   # World 1's second episode: 2 hits at steps 3-4, a miss at step 5, a non-finite step 6 that ends it.
-  metrics.accumulate(_metric_step([0.5, 0.02, 0.5], [0.0, 0.0, 0.0]), valid)
+  metrics.accumulate(_metric_step([0.5, 0.02, 0.5], [0.0, 0.0, 0.0], heights=(0.0, 0.08, 0.0)), valid)
   nan_step = _metric_step([0.5, float("nan"), 0.5], [0.0, 0.0, 0.0])
   nan_step.obj_quat[1] = float("nan")
+  nan_step.obj_pos[1] = float("nan")
   metrics.accumulate(nan_step, torch.tensor([True, False, True]))
   metrics.finish(torch.tensor([False, True, False]), task, torch.tensor([False, True, False]))
   out = metrics.pop(("a", "b"))
@@ -380,6 +388,7 @@ def test_episode_metrics_hand_computed():
   assert out["b"]["episodes"] == 1 and out["b"]["nonfinite"] == 1
   assert out["b"]["success"] == pytest.approx(2 / 4)
   assert out["b"]["length"] == 4
+  assert out["b"]["lifted"] == 1.0
   assert math.isfinite(out["b"]["error"]) and math.isfinite(out["b"]["orientation"])
   assert metrics.pop(("a", "b")) == {}
 

@@ -27,7 +27,7 @@ from myodex_warp.training.distill import DistillCfg, distill
 from myodex_warp.training.evaluate import evaluate, run_episodes
 from tiny_runs import ROOT, SAMPLES, TASKS, script, tiny_args
 
-METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "processes", "collect_s", "update_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "mean_length", "overflowed", "buffers", "tasks"}
+METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "processes", "collect_s", "update_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "mean_length", "mean_lifted", "overflowed", "buffers", "tasks"}
 
 
 @pytest.fixture(scope="module")
@@ -318,10 +318,10 @@ def test_multitask_script_subprocess(tmp_path):
 
 def test_metrics_record_gives_the_episode_length_beside_the_error():
   """Two tasks' episode means, as the env reports them: the record's means over tasks and the progress line."""
-  rows = {"a": {"success": 0.5, "error": 0.02, "length": 75.0}, "b": {"success": 0.1, "error": 0.06, "length": 15.0}}
+  rows = {"a": {"success": 0.5, "error": 0.02, "length": 75.0, "lifted": 1.0}, "b": {"success": 0.1, "error": 0.06, "length": 15.0, "lifted": 0.25}}
   record = runner_lib._metrics_record(runner_lib.Progress(3, 300, 12.0), 2.0, 100, (1.5, 4), 0.02, rows, 1)
   assert record["mean_success"] == pytest.approx(0.3) and record["mean_error"] == pytest.approx(0.04)
-  assert record["mean_length"] == 45.0 and record["tasks"]["b"] == rows["b"]
+  assert record["mean_length"] == 45.0 and record["mean_lifted"] == 0.625 and record["tasks"]["b"] == rows["b"]
   record["overflowed"] = False
   line = runner_lib._progress_line(record, 10)
-  assert line.startswith("it 3/10  samples 300  success 0.300  error 0.040 m over 45.0 steps  return 1.50  50 samples/s")
+  assert line.startswith("it 3/10  samples 300  success 0.300  error 0.040 m over 45.0 steps  lifted 0.62  return 1.50  50 samples/s")

@@ -60,8 +60,9 @@ _TOP = {
   "mean": dict,
 }
 _TASK = {"success": float, "error": float, "orientation": float, "solved": bool, "episodes": int}
-_TASK_OPTIONAL = {"samples_to_solve": int, "iterations_to_solve": int}
+_TASK_OPTIONAL = {"samples_to_solve": int, "iterations_to_solve": int, "lifted": float}
 _MEAN = {"success": float, "error": float, "orientation": float, "solved": int, "num_tasks": int}
+_MEAN_OPTIONAL = {"lifted": float}
 
 
 def _type_ok(value: object, kind: type) -> bool:
@@ -134,7 +135,10 @@ def load_eval(path: str | Path) -> dict:
       raise MyoDexError(f"{where}: 'success' must be in [0, 1], got {entry['success']}")
     for key in _TASK_OPTIONAL:
       entry.setdefault(key, None)
-  _check_fields(f"{path}: 'mean'", doc["mean"], _MEAN)
+    if entry["lifted"] is not None and entry["lifted"] > 1.0:
+      raise MyoDexError(f"{where}: 'lifted' must be in [0, 1], got {entry['lifted']}")
+  _check_fields(f"{path}: 'mean'", doc["mean"], _MEAN, _MEAN_OPTIONAL)
+  doc["mean"].setdefault("lifted", None)
   if doc["mean"]["num_tasks"] != len(doc["tasks"]):
     raise MyoDexError(f"{path}: 'mean.num_tasks' is {doc['mean']['num_tasks']} but {len(doc['tasks'])} tasks are listed")
   solved = sum(entry["solved"] for entry in doc["tasks"].values())

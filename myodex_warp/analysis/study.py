@@ -124,11 +124,22 @@ def load_run(path: str | Path) -> StudyRun:
   return StudyRun(path, json.loads(config_path.read_text()), versions, read_jsonl(path / METRICS), evals)
 
 
+def _lifted_cell(entry: dict) -> str:
+  # Documents written before the share of lifting episodes was measured have none.
+  return MISSING if entry.get("lifted") is None else f"{entry['lifted']:.2f}"
+
+
 def _mean_cells(doc: dict | None) -> list[str]:
   if doc is None:
-    return [MISSING] * 4
+    return [MISSING] * 5
   mean = doc["mean"]
-  return [f"{mean['success']:.3f}", f"{1000 * mean['error']:.1f}", f"{mean['orientation']:.2f}", f"{mean['solved']}/{mean['num_tasks']}"]
+  return [
+    f"{mean['success']:.3f}",
+    f"{1000 * mean['error']:.1f}",
+    f"{mean['orientation']:.2f}",
+    _lifted_cell(mean),
+    f"{mean['solved']}/{mean['num_tasks']}",
+  ]
 
 
 def summary(runs: Sequence[StudyRun]) -> list[dict]:
@@ -156,8 +167,9 @@ def summary(runs: Sequence[StudyRun]) -> list[dict]:
 def markdown(rows: Sequence[dict], figure: str | None) -> str:
   """The study's Markdown: the runs' table, the per-task table and the curves."""
   lines = [
-    "Every S, E (mm), O (rad) and solved count is `myodex eval` of the run's latest evaluated checkpoint",
-    "(deterministic actions from the pre-grasp); samples and minutes are those of training.",
+    "Every S, E (mm), O (rad), lifted (the share of episodes whose object rose 2 cm) and solved count is",
+    "`myodex eval` of the run's latest evaluated checkpoint (deterministic actions from the pre-grasp); samples and",
+    "minutes are those of training.",
     "",
   ]
   runs_table = []
@@ -166,16 +178,20 @@ def markdown(rows: Sequence[dict], figure: str | None) -> str:
     runs_table.append(
       [row["run"], f"`--preset {row['preset']} {flags}`", row["hardware"], si(row["samples"]), f"{row['minutes']:.1f}", *_mean_cells(row["eval"])]
     )
-  lines += markdown_table(["run", "settings", "card", "samples", "minutes", "S", "E", "O", "solved"], runs_table)
+  lines += markdown_table(["run", "settings", "card", "samples", "minutes", "S", "E", "O", "lifted", "solved"], runs_table)
   tasks = sorted({task for row in rows if row["eval"] for task in row["eval"]["tasks"]})
   if tasks:
-    lines += ["", "Per task, S / E (mm) / O (rad):", ""]
+    lines += ["", "Per task, S / E (mm) / O (rad) / lifted:", ""]
     task_rows = []
     for task in tasks:
       cells = [task]
       for row in rows:
         entry = row["eval"]["tasks"].get(task) if row["eval"] else None
-        cells.append(MISSING if entry is None else f"{entry['success']:.2f} / {1000 * entry['error']:.0f} / {entry['orientation']:.2f}")
+        cells.append(
+          MISSING
+          if entry is None
+          else f"{entry['success']:.2f} / {1000 * entry['error']:.0f} / {entry['orientation']:.2f} / {_lifted_cell(entry)}"
+        )
       task_rows.append(cells)
     lines += markdown_table(["task", *(row["run"] for row in rows)], task_rows)
   if figure:

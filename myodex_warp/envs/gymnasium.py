@@ -15,7 +15,7 @@
 - `terminated`: the object left its reference or the hand (or the world's physics became non-finite);
   `truncated`: the episode reached its length (`max_episode_steps`, 75 control steps of 0.02 s by default).
 - `info` of every step holds the same keys, so that reading it never waits for the device: `final_obs`
-  (num_envs, dim) and `episode` {r, l, success, error, orientation, solved} (num_envs,) each, valid in the rows
+  (num_envs, dim) and `episode` {r, l, success, error, orientation, solved, lifted} (num_envs,) each, valid in the rows
   where the masks `_final_obs` and `_episode` are set (the worlds whose episode ended this step); `final_info`
   {episode, _episode} repeats the episode where Gymnasium's same-step mode puts a finished world's last info.
   `r` is the return and `l` the length; S, E and O are the paper's success, error and orientation

@@ -4,7 +4,7 @@ Observations are a TensorDict with batch size [num_envs] and the groups `policy`
 `obs_groups = {"actor": ["policy"], "critic": ["critic"]}`). `extras["time_outs"]` marks time-outs for value
 bootstrapping. Once every `log_interval` steps (set it to the runner's steps per environment, so once per
 iteration) `extras["log"]` carries the per-task means of the episodes finished since the last report, under
-`/task/<name>/success`, `/error`, `/orientation`, `/solved`, `/episode_length`, and their means over tasks under
+`/task/<name>/success`, `/error`, `/orientation`, `/solved`, `/episode_length`, `/lifted`, and their means over tasks under
 `/metrics/...`; the report is also kept in `last_metrics` for the training loop. Given the `processes` that
 train one policy together (torchrun), the report covers the worlds of all of them: every process must step
 the same number of times, since the report's sums are collectives.
@@ -19,7 +19,14 @@ from tensordict import TensorDict
 from myodex_warp.distributed import Processes
 from myodex_warp.envs.myodex_env import MyoDexEnv
 
-_LOGGED = {"success": "success", "error": "error", "orientation": "orientation", "solved": "solved", "length": "episode_length"}
+_LOGGED = {
+  "success": "success",
+  "error": "error",
+  "orientation": "orientation",
+  "solved": "solved",
+  "length": "episode_length",
+  "lifted": "lifted",
+}
 
 
 class RslRlVecEnv(VecEnv):

@@ -5,7 +5,10 @@ For an episode of the full length L (75 control steps):
   success S      fraction of the L steps whose object position error is below 1 cm,
   error E        mean object position error (m) over the steps taken,
   orientation O  mean geodesic angle (rad) between object and target over the steps taken,
-  solved         S >= 0.8.
+  solved         S >= 0.8,
+  lifted         whether the object's COM rose at least once to the lift-bonus height (`StepContext.lift_z`, 2 cm
+                 above its rest): a policy that lifts the object beside its target scores the S of one that
+                 holds it still, and this tells them apart.
 
 A terminated episode counts its missing steps as failures in S, so that losing the object early never scores
 better than holding it.
@@ -31,7 +34,8 @@ SOLVED_SUCCESS = 0.8
 class EpisodeMetrics:
   """Running per-world sums and per-task totals of finished episodes; no host synchronisation until `pop`."""
 
-  _FIELDS = ("episodes", "success", "error", "orientation", "solved", "length", "nonfinite")
+  _FIELDS = ("episodes", "success", "error", "orientation", "solved", "length", "lifted", "nonfinite")
+  _MEANS = ("success", "error", "orientation", "solved", "length", "lifted")
 
   def __init__(self, nworld: int, ntask: int, episode_length: int | torch.Tensor, device: str, hold_last: bool = False):
     """`episode_length`: the frames S is the share of, one number or (nworld,) per world: the episode length L,
@@ -40,8 +44,8 @@ class EpisodeMetrics:
     self.hold_last = hold_last
     # The running sums are rows of one tensor and the totals one tensor so that a step clears and closes
     # them in one operation each.
-    self._sums = torch.zeros(4, nworld, device=device)
-    self._hits, self._err, self._rot, self._len = self._sums
+    self._sums = torch.zeros(5, nworld, device=device)
+    self._hits, self._err, self._rot, self._len, self._lifted = self._sums
     self._totals = torch.zeros(len(self._FIELDS), ntask, device=device)
     self._finished = torch.zeros(len(self._FIELDS), nworld, device=device)
     self._held = torch.zeros(nworld, device=device)
@@ -58,6 +62,7 @@ class EpisodeMetrics:
     self._err += w * torch.nan_to_num(ctx.pos_err)
     self._rot += w * torch.nan_to_num(mdp_math.geodesic_angle(ctx.obj_quat, ctx.target_quat))
     self._len += 1.0
+    torch.maximum(self._lifted, w * (ctx.obj_pos[:, 2] >= ctx.lift_z).float(), out=self._lifted)
 
   def finish(self, done: torch.Tensor, task: torch.Tensor, nonfinite: torch.Tensor, counted: torch.Tensor | None = None) -> None:
     """Closes the episodes of `done` worlds into their task's totals and clears their sums; with `counted`
@@ -74,6 +79,7 @@ class EpisodeMetrics:
         d * self._rot / length,
         d * (success >= SOLVED_SUCCESS).float(),
         d * self._len,
+        d * self._lifted,
         nonfinite.float(),
       )
     )
@@ -82,9 +88,9 @@ class EpisodeMetrics:
     self._finished = per_world
 
   def finished(self) -> dict[str, torch.Tensor]:
-    """Each world's success, error, orientation, solved and length (nworld,) of the episode the last `finish`
-    closed; zero in the worlds whose episode goes on."""
-    return {k: self._finished[self._FIELDS.index(k)] for k in ("success", "error", "orientation", "solved", "length")}
+    """Each world's success, error, orientation, solved, length and lifted (nworld,) of the episode the last
+    `finish` closed; zero in the worlds whose episode goes on."""
+    return {k: self._finished[self._FIELDS.index(k)] for k in self._MEANS}
 
   def discard(self) -> None:
     """Drops the sums of the episodes in progress, which a reset of every world cuts short."""
@@ -108,7 +114,7 @@ class EpisodeMetrics:
       n = float(totals["episodes"][i])
       if n == 0 and totals["nonfinite"][i] == 0:
         continue
-      row = {k: float(totals[k][i]) / max(n, 1.0) for k in ("success", "error", "orientation", "solved", "length")}
+      row = {k: float(totals[k][i]) / max(n, 1.0) for k in self._MEANS}
       row["episodes"] = n
       row["nonfinite"] = float(totals["nonfinite"][i])
       out[name] = row

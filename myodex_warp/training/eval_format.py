@@ -21,10 +21,13 @@ The writer defines the format and every analysis reads it (`myodex_warp.analysis
        "error": 0.012,                    E: mean object position error, metres
        "orientation": 0.31,               O: mean object orientation error, radians
        "solved": true,                    S >= 0.8
+       "lifted": 0.9,                     share of the episodes whose object rose to the lift-bonus height
+                                          (2 cm above its rest) at least once (optional, absent before it)
        "episodes": 10,
        "samples_to_solve": 7700000,       optional: samples until training first reached S >= 0.8; null if never
        "iterations_to_solve": 1880}},     optional: the same in training iterations; null if never
    "mean": {"success": 0.8, "error": 0.01, "orientation": 0.3,   means over the tasks
+            "lifted": 0.9,                (optional, as the tasks' lifted)
             "solved": 1,                  the number of solved tasks
             "num_tasks": 1}}
 
@@ -45,10 +48,15 @@ __all__ = ["EVAL_FORMAT", "KINDS", "SOLVED_SUCCESS", "TARGETS"]
 
 
 def summary(doc: dict) -> str:
-  """The eval document as the lines `myodex eval` prints: one a task (S, E in mm, O in rad, episodes), then the
-  mean over the tasks with how many are solved."""
+  """The eval document as the lines `myodex eval` prints: one a task (S, E in mm, O in rad, the share of episodes
+  that lifted the object where the document has it, episodes), then the mean over the tasks with how many are
+  solved."""
   name_width = max(len(name) for name in doc["tasks"])
-  row = lambda name, m, last: f"  {name:<{name_width}}  S {m['success']:.3f}  E {1000 * m['error']:6.1f} mm  O {m['orientation']:.3f} rad  {last}"  # noqa: E731
+
+  def row(name: str, m: dict, last: str) -> str:
+    lifted = "" if m.get("lifted") is None else f"  lifted {m['lifted']:.2f}"
+    return f"  {name:<{name_width}}  S {m['success']:.3f}  E {1000 * m['error']:6.1f} mm  O {m['orientation']:.3f} rad{lifted}  {last}"
+
   lines = [f"{doc['label']} ({doc['kind']}, {doc['samples']} samples, noise {doc['noise_mm']:g} mm):"]
   lines += [row(name, m, f"{m['episodes']} episodes" + (", solved" if m["solved"] else "")) for name, m in doc["tasks"].items()]
   mean = doc["mean"]

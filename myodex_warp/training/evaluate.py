@@ -68,6 +68,7 @@ def eval_document(checkpoint: str, infos: dict, kind: str, label: str, episodes:
       "error": row["error"],
       "orientation": row["orientation"],
       "solved": row["success"] >= SOLVED_SUCCESS,
+      "lifted": row["lifted"],
       "episodes": int(row["episodes"]),
     }
     for name, row in metrics.items()
@@ -90,6 +91,7 @@ def eval_document(checkpoint: str, infos: dict, kind: str, label: str, episodes:
       "success": mean("success"),
       "error": mean("error"),
       "orientation": mean("orientation"),
+      "lifted": mean("lifted"),
       "solved": sum(t["solved"] for t in tasks.values()),
       "num_tasks": len(tasks),
     },

@@ -16,12 +16,13 @@ A run directory `<log_root>/<run_name>/` holds:
   `update_s` (the iteration's seconds of collection, returns included, and of the PPO update), `mean_reward`
   (mean return of the episodes finished in the iteration; null if none), `step_reward` (mean reward per step),
   `episodes`, `mean_success`, `mean_error`, `mean_length` (means over the tasks with a finished episode of
-  success, position error over the steps the episode lasted, and those steps; null if none). A longer episode
+  success, position error over the steps the episode lasted, and those steps; null if none), `mean_lifted` (the
+  share of episodes whose object rose to the lift-bonus height, `myodex_warp.mdp.metrics`). A longer episode
   averages its error over more steps, so E can rise while a policy improves: judge by S,
   `overflowed` (whether a physics buffer overflowed during the iteration: its physics is wrong, and the backend
   also warned), `buffers` (the most contacts, constraint rows of one world and broadphase pairs any physics
   step of the iteration needed, `Overflow.counts()`: size the buffers from these, docs/reliability.md) and
-  `tasks` ({task: {"success", "error", "length"}});
+  `tasks` ({task: {"success", "error", "length", "lifted"}});
 - checkpoints `model_<iterations>.pt` every `save_interval` iterations and at the end, and `latest.pt`; each is
   written atomically, so a write cut short never replaces the last complete one;
 - `curve.png`: success against samples (the paper's Fig. 7), written at the end;
@@ -344,7 +345,8 @@ def _has_nan(obs: TensorDict, rewards: torch.Tensor) -> torch.Tensor:
 def _metrics_record(
   progress: Progress, dt: float, n: int, returns: tuple[float | None, int], step_reward: float, task_metrics: dict, processes: int
 ) -> dict:
-  tasks = {name: {"success": row["success"], "error": row["error"], "length": row["length"]} for name, row in task_metrics.items()}
+  keys = ("success", "error", "length", "lifted")
+  tasks = {name: {k: row[k] for k in keys} for name, row in task_metrics.items()}
   mean = lambda key: sum(t[key] for t in tasks.values()) / len(tasks) if tasks else None  # noqa: E731
   return {
     "iteration": progress.iteration,
@@ -358,6 +360,7 @@ def _metrics_record(
     "mean_success": mean("success"),
     "mean_error": mean("error"),
     "mean_length": mean("length"),
+    "mean_lifted": mean("lifted"),
     "tasks": tasks,
   }
 
@@ -367,7 +370,7 @@ def _progress_line(record: dict, total: int) -> str:
   return (
     f"it {record['iteration']}/{total}  samples {record['samples']}  success {fmt(record['mean_success'], '.3f')}  "
     f"error {fmt(record['mean_error'], '.3f')} m over {fmt(record['mean_length'], '.1f')} steps  "
-    f"return {fmt(record['mean_reward'], '.2f')}  {record['samples_per_s']:.0f} samples/s  t {record['wall_time']:.0f}s"
+    f"lifted {fmt(record['mean_lifted'], '.2f')}  return {fmt(record['mean_reward'], '.2f')}  {record['samples_per_s']:.0f} samples/s  t {record['wall_time']:.0f}s"
     # Python shows a warning once per place in the code, so an overflow after the first is marked here.
     + ("  physics buffers overflowed" if record["overflowed"] else "")
   )
@@ -642,7 +645,7 @@ def _log_tensorboard(writer: SummaryWriter, it: int, record: dict, losses: dict,
   writer.add_scalar("Perf/update_s", record["update_s"], it)
   writer.add_scalar("Perf/samples", record["samples"], it)
   writer.add_scalar("Train/step_reward", record["step_reward"], it)
-  for key in ("mean_reward", "mean_success", "mean_error", "mean_length"):
+  for key in ("mean_reward", "mean_success", "mean_error", "mean_length", "mean_lifted"):
     if record[key] is not None and math.isfinite(record[key]):
       writer.add_scalar(f"Train/{key}", record[key], it)
       writer.add_scalar(f"Train/{key}_vs_samples", record[key], record["samples"])
