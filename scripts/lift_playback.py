@@ -4,7 +4,8 @@ A checkpoint is played back from the pre-grasp in the env it was trained in (`my
 actions), one episode a world. Printed per world: the object COM's highest rise over its height in the pre-grasp,
 the steps that earn the lift bonus (object and target both 2 cm above the object's rest), the object's error and
 the robot's hand points' mean distance to it (`fingertips_to_object`'s d) at a few steps, and the episode's
-length. A policy that holds the object still scores the same S as one that lifts it beside its target; this tells
+length; in the JSON also, at those steps, the object's offset from its target and the palm's (`Robot.palm_body`)
+from the reference's palm at the frame the arm follows (MyoDM only: TCDM's references hold no hand pose). A policy that holds the object still scores the same S as one that lifts it beside its target; this tells
 them apart.
 
     python scripts/lift_playback.py --checkpoint docs/bench/h200_2026-12-19_recipe_round1/ham_stiff/latest.pt \\
@@ -45,12 +46,26 @@ def main() -> None:
     done = np.nonzero(arrays["done"][:, w])[0]
     length = int(done[0]) + 1 if len(done) else steps
     points = [scene.model.body(b).id for b in env.robot.point_bodies]
-    heights, fingertips = [], []
+    heights, fingertips, objects, palms = [], [], [], []
     for t in range(length):
       data.qpos[:] = arrays["qpos"][t, w]
       mujoco.mj_kinematics(scene.model, data)
       heights.append(float(data.xipos[scene.object_body, 2]))
       fingertips.append(float(np.linalg.norm(data.xipos[points] - data.xipos[scene.object_body], axis=1).mean()))
+      objects.append(data.xipos[scene.object_body].copy())
+      palms.append(data.xipos[scene.wrist_body].copy())
+    offsets = {}
+    for t in args.error_steps:
+      if t > length:
+        continue
+      offset = {"object_m": (objects[t - 1] - arrays["target"][t - 1, w, :3]).tolist()}
+      if scene.reference_qpos is not None:
+        # After step t the reference clock reads t; the arm follows the pre-grasp's frame until it gets there.
+        frame = min(max(t, scene.pregrasp_frame), scene.reference.nframe - 1)
+        data.qpos[:] = scene.reference_qpos[frame]
+        mujoco.mj_kinematics(scene.model, data)
+        offset["palm_m"] = (palms[t - 1] - data.xipos[scene.wrist_body]).tolist()
+      offsets[str(t)] = offset
     lift = arrays.get("reward_lift_bonus", np.zeros_like(arrays["reward"]))[:length, w]
     row = {
       "task": scene.name,
@@ -60,6 +75,7 @@ def main() -> None:
       "lift_bonus_steps": int((lift > 0).sum()),
       "error_m": {str(t): float(arrays["pos_err"][t - 1, w]) for t in args.error_steps if t <= length},
       "fingertips_m": {str(t): fingertips[t - 1] for t in args.error_steps if t <= length},
+      "offsets": offsets,
     }
     rows.append(row)
     errors = ", ".join(f"step {t} {100 * e:.1f} cm (fingertips {100 * row['fingertips_m'][t]:.1f})" for t, e in row["error_m"].items())
