@@ -3,10 +3,10 @@
 A checkpoint is played back from the pre-grasp in the env it was trained in (`myodex rollout`'s, deterministic
 actions), one episode a world. Printed per world: the object COM's highest rise over its height in the pre-grasp,
 the steps that earn the lift bonus (object and target both 2 cm above the object's rest), the object's error and
-the robot's hand points' mean distance to it (`fingertips_to_object`'s d) at a few steps, and the episode's
-length; in the JSON also, at those steps, the object's offset from its target and the palm's (`Robot.palm_body`)
-from the reference's palm at the frame the arm follows (MyoDM only: TCDM's references hold no hand pose). A policy that holds the object still scores the same S as one that lifts it beside its target; this tells
-them apart.
+the robot's hand points' mean distance to it (`fingertips_to_object`'s d) at a few steps, and the episode's length;
+in the JSON also, at those steps, the object's offset from its target and the palm's (`Robot.palm_body`) from the
+reference's palm at the frame the arm follows (MyoDM only: TCDM's references hold no hand pose). A policy that
+holds the object still scores the same S as one that lifts it beside its target; this tells them apart.
 
     python scripts/lift_playback.py --checkpoint docs/bench/h200_2026-12-19_recipe_round1/ham_stiff/latest.pt \\
       --task hammer-use1

@@ -1,13 +1,13 @@
 """rsl-rl adapter: `MyoDexEnv` as an `rsl_rl.env.VecEnv`.
 
-Observations are a TensorDict with batch size [num_envs] and the groups `policy` and `critic` (use
-`obs_groups = {"actor": ["policy"], "critic": ["critic"]}`). `extras["time_outs"]` marks time-outs for value
-bootstrapping. Once every `log_interval` steps (set it to the runner's steps per environment, so once per
-iteration) `extras["log"]` carries the per-task means of the episodes finished since the last report, under
-`/task/<name>/success`, `/error`, `/orientation`, `/solved`, `/episode_length`, `/lifted`, and their means over tasks under
-`/metrics/...`; the report is also kept in `last_metrics` for the training loop. Given the `processes` that
-train one policy together (torchrun), the report covers the worlds of all of them: every process must step
-the same number of times, since the report's sums are collectives.
+Observations are a TensorDict with batch size [num_envs] and the groups `policy` and `critic` (use `obs_groups =
+{"actor": ["policy"], "critic": ["critic"]}`). `extras["time_outs"]` marks time-outs for value bootstrapping. Once
+every `log_interval` steps (set it to the runner's steps per environment, so once per iteration) `extras["log"]`
+carries the per-task means of the episodes finished since the last report, under `/task/<name>/success`, `/error`,
+`/orientation`, `/solved`, `/episode_length`, `/lifted`, and their means over tasks under `/metrics/...`; the
+report is also kept in `last_metrics` for the training loop. Given the `processes` that train one policy together
+(torchrun), the report covers the worlds of all of them: every process must step the same number of times, since
+the report's sums are collectives.
 """
 
 from __future__ import annotations
