@@ -437,6 +437,13 @@ def test_study_rows_name_the_flags_over_the_preset_and_the_latest_evaluation(tmp
   assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_study_names_the_checkpoint_a_fine_tune_started_from():
+  # FinetuneCfg's fields beyond the preset's: the prior is how the run learns, the budgets only what it reports.
+  config = dict(dataclasses.asdict(gpu_preset(("hammer-use1",))), prior="runs/ham/latest.pt", budgets=[4096000], solve_success=0.8)
+  config["kind"] = "finetune"
+  assert study.recipe_flags(config) == ("gpu", ["--prior runs/ham/latest.pt"])
+
+
 def test_study_rejects_a_directory_without_a_config(tmp_path, capsys):
   assert cli.main(["study", "--runs", str(tmp_path)]) == 2
   assert f"{tmp_path}: no config.json; give run directories written by training" in capsys.readouterr().err

@@ -28,11 +28,11 @@ from myodex_warp.files import atomic_write_text
 from myodex_warp.training import config as cfg_lib
 from myodex_warp.training.runner import METRICS, read_jsonl
 
-# Fields that name the run or where it is written, not how it learns, and the environment's copies of the
-# top-level device and seed (`config.resolved`), whose own flags are listed instead.
+# Fields that name the run or where it is written, not how it learns, the environment's copies of the top-level
+# device and seed (`config.resolved`), whose own flags are listed instead, and what a fine-tune's summary reports.
 _BOOKKEEPING = {
   "resume", "preset", "kind", "runner.run_name", "runner.log_root", "runner.save_interval", "runner.logger",
-  "env.cache_dir", "env.device", "env.seed",
+  "env.cache_dir", "env.device", "env.seed", "budgets", "solve_success",
 }
 
 
@@ -59,7 +59,8 @@ def _flag(key: str, value: object) -> str:
 def recipe_flags(config: dict) -> tuple[str, list[str]]:
   """The preset a run's config.json started from and its settings that differ from it, as command-line flags.
 
-  A config without a recorded preset is read against the preset it differs least from.
+  A config without a recorded preset is read against the preset it differs least from. Fields the presets do not
+  have are flags too: a fine-tune's `--prior`, the checkpoint it started from.
   """
   flat = _flat(config)
   tasks = tuple(config["env"]["tasks"])
@@ -67,7 +68,7 @@ def recipe_flags(config: dict) -> tuple[str, list[str]]:
 
   def changes(name: str) -> list[str]:
     base = presets[name]
-    keys = [k for k in flat if k not in _BOOKKEEPING and k in base and base[k] != flat[k]]
+    keys = [k for k in flat if k not in _BOOKKEEPING and (k not in base or base[k] != flat[k])]
     return [_flag(k, flat[k]) for k in keys]
 
   name = config.get("preset") or min(presets, key=lambda n: len(changes(n)))
