@@ -92,7 +92,7 @@ def test_a_checkpoint_records_its_mount_and_its_evaluation_steps_it(tmp_path):
   assert all(s.mount == STIFF for s in env.scenes)
   infos = {"env": json.loads(json.dumps(asdict(cfg))), "samples": 0, "iteration": 0}
   assert env_cfg_from_infos(infos).mount == STIFF
-  metrics = {"hammer-use1": {"success": 0.5, "error": 0.02, "orientation": 0.3, "episodes": 2}}
+  metrics = {"hammer-use1": {"success": 0.5, "error": 0.02, "orientation": 0.3, "lifted": 0.5, "episodes": 2}}
   doc = eval_document("model.pt", infos, "expert", "stiff", 2, 0.0, cfg, metrics)
   assert doc["mount"] == {"skin_mass": False, "servo_gain": 100.0}
   path = tmp_path / "eval.json"

@@ -105,7 +105,8 @@ def test_process_zero_writes_one_run_over_all_processes(two):
     # So are the task metrics: the same in both processes, and counting the episodes of both.
     assert own[0]["tasks"] == own[1]["tasks"]
     assert sum(row["episodes"] for row in own[0]["tasks"].values()) == r["episodes"]
-    assert r["tasks"] == {task: {"success": row["success"], "error": row["error"], "length": row["length"]} for task, row in own[0]["tasks"].items()}
+    keys = ("success", "error", "length", "lifted")
+    assert r["tasks"] == {task: {k: row[k] for k in keys} for task, row in own[0]["tasks"].items()}
   assert any(r["episodes"] > 0 for r in records)
   assert json.loads((run_dir / "config.json").read_text())["env"]["num_envs"] == NUM_ENVS
   (resume,) = json.loads((run_dir / "versions.json").read_text())["resumes"]
