@@ -38,6 +38,7 @@ from myodex_warp.envs.myodex_env import MyoDexEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.files import atomic_write_text
 from myodex_warp.mdp.actions import ActionCfg
+from myodex_warp.mdp.rewards import fingertip_distance
 from myodex_warp.sim.mount import MountCfg
 from myodex_warp.sim.physics import PhysicsCfg
 from myodex_warp.sim.robots import MYOHAND
@@ -141,7 +142,7 @@ def search_held(env: MyoDexEnv, generations: int, elites: int, arm_std: float, s
       rise = torch.where(alive, torch.maximum(rise, z - start_z), rise)
       near += (alive & (ctx.pos_err < 0.02)).float()
       if step == 9:
-        tips = torch.linalg.vector_norm(ctx.hand_points - ctx.obj_pos[:, None], dim=-1).mean(-1)
+        tips = fingertip_distance(ctx)
       alive &= ~(result.terminated | result.time_out)
       if not alive.any():
         break
@@ -224,6 +225,7 @@ def main() -> None:
         )
   if args.json:
     atomic_write_text(args.json, json.dumps({"args": vars(args), **results}, indent=1))
+
 
 if __name__ == "__main__":
   main()

@@ -54,9 +54,13 @@ def fingertips_to_object(ctx: StepContext, scale: float = 20.0) -> torch.Tensor:
   pre-grasp lift no object (docs/training.md, "What exploration finds"); this term rises as the fingers
   close around the object's COM, before any lift. The MyoHand's points are its five distal phalanges, the
   Adroit's TCDM's 16 hand points (the wrist and three on each finger; `sim/robots.py`). Weight 0 in MyoSuite."""
+  return torch.exp(-scale * fingertip_distance(ctx))
+
+
+def fingertip_distance(ctx: StepContext) -> torch.Tensor:
+  """(nworld,) the mean over the robot's hand points of ‖p − p_obj‖ (m): `fingertips_to_object`'s d."""
   points = hand_points(ctx, "the fingertips_to_object reward", "give it weight 0")
-  distance = torch.linalg.vector_norm(points - ctx.obj_pos[:, None], dim=-1).mean(-1)
-  return torch.exp(-scale * distance)
+  return torch.linalg.vector_norm(points - ctx.obj_pos[:, None], dim=-1).mean(-1)
 
 
 def lift_bonus(ctx: StepContext) -> torch.Tensor:
