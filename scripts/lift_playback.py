@@ -46,11 +46,10 @@ def main() -> None:
     done = np.nonzero(arrays["done"][:, w])[0]
     length = int(done[0]) + 1 if len(done) else steps
     points = [scene.model.body(b).id for b in env.robot.point_bodies]
-    heights, fingertips, objects, palms = [], [], [], []
+    fingertips, objects, palms = [], [], []
     for t in range(length):
       data.qpos[:] = arrays["qpos"][t, w]
       mujoco.mj_kinematics(scene.model, data)
-      heights.append(float(data.xipos[scene.object_body, 2]))
       fingertips.append(float(np.linalg.norm(data.xipos[points] - data.xipos[scene.object_body], axis=1).mean()))
       objects.append(data.xipos[scene.object_body].copy())
       palms.append(data.xipos[scene.wrist_body].copy())
@@ -71,7 +70,7 @@ def main() -> None:
       "task": scene.name,
       "world": w,
       "length": length,
-      "rise_max_m": max(heights) - start_z,
+      "rise_max_m": float(max(o[2] for o in objects)) - start_z,
       "lift_bonus_steps": int((lift > 0).sum()),
       "error_m": {str(t): float(arrays["pos_err"][t - 1, w]) for t in args.error_steps if t <= length},
       "fingertips_m": {str(t): fingertips[t - 1] for t in args.error_steps if t <= length},
