@@ -167,14 +167,20 @@ def test_single_task_expert(expert):
   assert len(runner_lib.read_jsonl(expert.run_dir / "metrics.jsonl")) == 2
 
 
-def test_finetune_starts_from_prior(prior, runs, monkeypatch):
+@pytest.mark.parametrize("noise_std", [0.0, 0.05])
+def test_finetune_starts_from_prior(prior, runs, monkeypatch, noise_std):
   prior_ckpt = prior.run_dir / "model_2.pt"
   expected = runner_lib.load_checkpoint(prior_ckpt)
+  if noise_std:
+    # --noise-std replaces the prior's learned log-std in every action, and nothing else.
+    log_std = expected["actor_state_dict"]["distribution.log_std_param"]
+    assert not torch.allclose(log_std, torch.full_like(log_std, math.log(noise_std)))
+    log_std.fill_(math.log(noise_std))
   loaded = {}
   load_prior = finetune_lib.load_prior
 
-  def recording_load_prior(path):
-    apply = load_prior(path)
+  def recording_load_prior(path, std):
+    apply = load_prior(path, std)
 
     def record(runner, env):
       apply(runner, env)
@@ -184,7 +190,9 @@ def test_finetune_starts_from_prior(prior, runs, monkeypatch):
     return record
 
   monkeypatch.setattr(finetune_lib, "load_prior", recording_load_prior)
-  args = tiny_args(runs, "finetune", tasks=("airplane-lift",)) + ["--prior", str(prior_ckpt), "--budgets", "64", "100000"]
+  args = tiny_args(runs, f"finetune_std{noise_std}", tasks=("airplane-lift",))
+  args += ["--prior", str(prior_ckpt), "--budgets", "64", "100000"]
+  args += ["--noise-std", str(noise_std)]
   result, summary = script("finetune").main(args)
   for part in ("actor", "critic"):
     state = expected[f"{part}_state_dict"]
@@ -213,6 +221,12 @@ def test_finetune_rejects_mismatched_checkpoint(prior, runs, tmp_path):
   args = tiny_args(runs, "mismatch", tasks=("airplane-lift",)) + ["--prior", str(bad)]
   with pytest.raises(MyoDexError, match=r"size 100 but the environment's has \d+"):
     script("finetune").main(args)
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan")])
+def test_finetune_rejects_bad_noise_std(prior, bad):
+  with pytest.raises(MyoDexError, match=rf"noise_std {bad} is not a standard deviation"):
+    finetune_lib.load_prior(prior.checkpoint, bad)
 
 
 def test_distillation_lowers_imitation_loss(expert, tmp_path):

@@ -13,9 +13,11 @@ optimizer starts fresh), and trains PPO as configured. At the end `finetune.json
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import torch
 from rsl_rl.runners import OnPolicyRunner
 
 from myodex_warp.envs.myodex_env import MyoDexEnv
@@ -55,10 +57,16 @@ class FinetuneCfg(TrainCfg):
   budgets: tuple[int, ...] = field(default_factory=_paper_budgets)
   """Sample budgets at which success is recorded (default: the paper's 1k, 2k and 3k iterations)."""
   solve_success: float = 0.8
+  noise_std: float = 0.0
+  """The action noise's standard deviation (every action) the fine-tune starts from; 0 keeps the prior's. A prior
+  whose deterministic policy has parted from its sampled one (docs/training.md) explores with less noise."""
 
 
-def load_prior(path: str | Path) -> Prior:
-  """A `prior` hook for `train` that copies the checkpoint's actor and critic (with normalisers) into the runner."""
+def load_prior(path: str | Path, noise_std: float = 0.0) -> Prior:
+  """A `prior` hook for `train` that copies the checkpoint's actor and critic (with normalisers) into the runner,
+  and then, where `noise_std` > 0, sets the actor's action noise to that standard deviation."""
+  if not (noise_std >= 0.0 and math.isfinite(noise_std)):
+    raise MyoDexError(f"noise_std {noise_std} is not a standard deviation; give one > 0, or 0 to keep the prior's")
   data = load_checkpoint(path)
 
   def apply(runner: OnPolicyRunner, env: MyoDexEnv) -> None:
@@ -66,8 +74,20 @@ def load_prior(path: str | Path) -> Prior:
     if "critic_state_dict" not in data:
       raise MyoDexError(f"prior {path} has no critic (a distilled student?); fine-tune from a PPO checkpoint")
     runner.alg.load(data, {"actor": True, "critic": True}, strict=True)
+    if noise_std > 0.0:
+      set_noise_std(runner.alg.actor, noise_std)
 
   return apply
+
+
+def set_noise_std(actor: torch.nn.Module, std: float) -> None:
+  """Sets the Gaussian action noise of an rsl-rl actor to `std` in every action, in its own parametrisation."""
+  distribution = actor.distribution
+  with torch.no_grad():
+    if distribution.std_type == "log":
+      distribution.log_std_param.fill_(math.log(std))
+    else:
+      distribution.std_param.fill_(std)
 
 
 def solve_summary(records: list[dict], budgets: tuple[int, ...], solve_success: float) -> dict:
@@ -94,7 +114,7 @@ def finetune(cfg: FinetuneCfg) -> tuple[RunResult, dict]:
   tasks = registry.resolve(cfg.env.tasks)
   if len(tasks) != 1:
     raise MyoDexError(f"fine-tuning takes one task; env.tasks {list(cfg.env.tasks)} names {len(tasks)}")
-  result = train(cfg, prior=load_prior(cfg.prior) if cfg.prior else None)
+  result = train(cfg, prior=load_prior(cfg.prior, cfg.noise_std) if cfg.prior else None)
   if not result.processes.main:
     # Under torchrun process 0 alone writes the run directory, this summary included.
     return result, {}
