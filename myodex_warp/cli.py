@@ -127,7 +127,7 @@ def eval_main(args: EvalArgs) -> dict[float, dict]:
   from myodex_warp.training.evaluate import eval_dir, evaluate
 
   out_dir = eval_dir(args.checkpoint, args.json)
-  docs = evaluate(args.checkpoint, args.tasks, args.episodes, args.noise_mm, args.device, args.kind, args.label, out_dir, args.targets)
+  docs = evaluate(args.checkpoint, args.tasks, args.episodes, args.noise_mm, args.device, args.kind, args.label, out_dir, args.targets, args.nthread)
   for doc in docs.values():
     print(summary(doc))
   print(f"eval documents in {out_dir}")

@@ -10,6 +10,7 @@ import pytest
 
 from myodex_warp import cli
 from myodex_warp.analysis import synergy
+from myodex_warp.sim.physics import MujocoPhysics
 from myodex_warp.training.evaluate import evaluate
 from tiny_runs import TASKS
 
@@ -85,6 +86,23 @@ def test_noise_sweep_plots_and_its_zero_row_is_plain_eval(prior, sweep, tmp_path
   plain = evaluate(prior.checkpoint, episodes=1, kind="finetune", label="MyoDex-14", out_dir=tmp_path)
   assert json.loads((eval_dir / "MyoDex-14_noise0mm.json").read_text()) == plain[0.0]
   assert not (tmp_path / "noise.png").exists()
+
+
+def test_eval_on_one_thread_measures_what_every_core_does(prior, sweep, tmp_path, monkeypatch):
+  threads = []
+  build = MujocoPhysics.__init__
+
+  def recording_build(self, mixed, device, cfg):
+    build(self, mixed, device, cfg)
+    threads.append(len(self._datas))
+
+  monkeypatch.setattr(MujocoPhysics, "__init__", recording_build)
+  argv = ["eval", "--checkpoint", str(prior.checkpoint), "--episodes", "1", "--label", "MyoDex-14", "--kind", "finetune"]
+  assert cli.main(argv + ["--nthread", "1", "--json", str(tmp_path)]) == 0
+  # The sweep's evaluation used every core (its two worlds on up to two threads).
+  assert threads == [1]
+  name = "MyoDex-14_noise0mm.json"
+  assert json.loads((tmp_path / name).read_text()) == json.loads((sweep / "eval" / name).read_text())
 
 
 def test_report_from_run_directories(prior, sweep):

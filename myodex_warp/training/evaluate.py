@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Annotated
 
@@ -113,11 +113,13 @@ def evaluate(
   label: str = "",
   out_dir: str | Path | None = None,
   targets: str = "",
+  nthread: int | None = None,
 ) -> dict[float, dict]:
   """Evaluates `checkpoint` on `tasks` (default: the tasks it was trained on) once per noise level.
 
   `kind` defaults to the run's kind (student checkpoints are `student`), `label` to the run directory's name,
-  `targets` to the checkpoint's (another setting warns).
+  `targets` to the checkpoint's (another setting warns). `nthread` sets the MuJoCo C backend's thread count (default:
+  the checkpoint's, every CPU core unless its training set fewer); the metrics do not depend on it.
   Returns {noise_mm: eval document} and writes each document (see the module docstring).
   """
   checkpoint = Path(checkpoint)
@@ -135,6 +137,8 @@ def evaluate(
   label = label or checkpoint.parent.name
   names = tuple(t.name for t in registry.resolve(tuple(tasks) or tuple(infos["tasks"])))
   env_cfg = env_cfg_from_infos(infos, targets, tasks=names, num_envs=len(names) * episodes, device=device)
+  if nthread is not None:
+    env_cfg = replace(env_cfg, physics=replace(env_cfg.physics, nthread=nthread))
   env = MyoDexEnv(env_cfg)
   actor = load_policy(data, env, str(checkpoint))
   out_dir = eval_dir(checkpoint, out_dir)
@@ -188,3 +192,6 @@ class EvalArgs:
   `eval/` beside the checkpoint, where `myodex report --runs` and `myodex study` find it)."""
   targets: str = ""
   """`reachable` or `myosuite` (default: the checkpoint's; another setting warns)."""
+  nthread: int | None = None
+  """Threads of the MuJoCo C backend (default: the checkpoint's training setting, every core unless it set fewer);
+  fewer leave cores to a training beside it."""
