@@ -442,6 +442,9 @@ def test_study_names_the_checkpoint_a_fine_tune_started_from():
   config = dict(dataclasses.asdict(gpu_preset(("hammer-use1",))), prior="runs/ham/latest.pt", budgets=[4096000], solve_success=0.8)
   config["kind"] = "finetune"
   assert study.recipe_flags(config) == ("gpu", ["--prior runs/ham/latest.pt"])
+  # The noise the fine-tune started from is a flag where it replaced the prior's, not at its default 0.
+  assert study.recipe_flags(dict(config, noise_std=0.0)) == ("gpu", ["--prior runs/ham/latest.pt"])
+  assert study.recipe_flags(dict(config, noise_std=0.1)) == ("gpu", ["--prior runs/ham/latest.pt", "--noise-std 0.1"])
 
 
 def test_study_rejects_a_directory_without_a_config(tmp_path, capsys):

@@ -26,6 +26,7 @@ from myodex_warp.errors import MyoDexError, unknown_value
 from myodex_warp.figures import save_figure
 from myodex_warp.files import atomic_write_text
 from myodex_warp.training import config as cfg_lib
+from myodex_warp.training.finetune import FinetuneCfg
 from myodex_warp.training.runner import METRICS, read_jsonl
 
 # Fields that name the run or where it is written, not how it learns, the environment's copies of the top-level
@@ -34,6 +35,10 @@ _BOOKKEEPING = {
   "resume", "preset", "kind", "runner.run_name", "runner.log_root", "runner.save_interval", "runner.logger",
   "env.cache_dir", "env.device", "env.seed", "budgets", "solve_success",
 }
+
+# The defaults of a fine-tune's own fields that change how it learns, so that a setting left at its default
+# is no flag; `prior` has no such default worth leaving out, and is always shown.
+_FINETUNE_DEFAULTS = {"noise_std": FinetuneCfg.noise_std}
 
 
 def _flat(tree: dict, prefix: str = "") -> dict[str, object]:
@@ -60,14 +65,14 @@ def recipe_flags(config: dict) -> tuple[str, list[str]]:
   """The preset a run's config.json started from and its settings that differ from it, as command-line flags.
 
   A config without a recorded preset is read against the preset it differs least from. Fields the presets do not
-  have are flags too: a fine-tune's `--prior`, the checkpoint it started from.
+  have are flags too: a fine-tune's `--prior`, the checkpoint it started from, and its `--noise-std` where set.
   """
   flat = _flat(config)
   tasks = tuple(config["env"]["tasks"])
   presets = {name: _flat(dataclasses.asdict(factory(tasks))) for name, factory in cfg_lib.PRESETS.items()}
 
   def changes(name: str) -> list[str]:
-    base = presets[name]
+    base = {**_FINETUNE_DEFAULTS, **presets[name]}
     keys = [k for k in flat if k not in _BOOKKEEPING and (k not in base or base[k] != flat[k])]
     return [_flag(k, flat[k]) for k in keys]
 
