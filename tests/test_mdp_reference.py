@@ -426,6 +426,17 @@ def test_fingertips_to_object_in_the_pregrasp_of_hammer_use1():
     rewards.fingertips_to_object(without_points)
 
 
+def test_object_position_tracking_ignores_the_rotation_that_object_tracking_counts():
+  """exp(-50 ‖Δp‖) at 0, 1 and 2 cm (1, e^-0.5, e^-1), the same with the object turned 1.7 rad, where MyoSuite's
+  exp(-50 (‖Δp‖ + 0.1 θ/π)) falls to e^-(50 · 0.0541) = 0.067 times its value at 0 rad."""
+  pos_err = torch.tensor([0.0, 0.01, 0.02])
+  for rot_err in (0.0, 1.7):
+    ctx = SimpleNamespace(pos_err=pos_err, rot_err=torch.full((3,), rot_err))
+    np.testing.assert_allclose(rewards.object_position_tracking(ctx).numpy(), [1.0, 0.60653066, 0.36787944], rtol=1e-6)
+  np.testing.assert_allclose(rewards.object_tracking(ctx).numpy() / rewards.object_position_tracking(ctx).numpy(), 0.06688, rtol=1e-3)
+  assert rewards.RewardCfg().weights["object_position_tracking"] == 0.0
+
+
 def test_object_approach_is_a_wide_kernel_of_the_position_error():
   """exp(-5 ‖Δp‖) at 0, 10 and 30 cm (1, e^-0.5, e^-1.5), and a weight that adds it to MyoSuite's sum."""
   ctx = SimpleNamespace(pos_err=torch.tensor([0.0, 0.1, 0.3]))

@@ -29,10 +29,19 @@ def object_tracking(ctx: StepContext, pos_scale: float = 50.0, rot_weight: float
   return torch.exp(-pos_scale * (ctx.pos_err + rot_weight * ctx.rot_err / math.pi))
 
 
+def object_position_tracking(ctx: StepContext, pos_scale: float = 50.0) -> torch.Tensor:
+  """exp(-pos_scale ‖Δp‖): `object_tracking` without its rotation part, the position alone that success measures.
+
+  An object held turned away from its target pose (1.7 rad, the hammer of docs/training.md) adds 0.054 to
+  `object_tracking`'s exponent, as much as 5.4 cm of position error, and flattens it at every position; this
+  term keeps the slope of 50 exp(-50 d) per metre whatever the rotation. Weight 0 in MyoSuite."""
+  return torch.exp(-pos_scale * ctx.pos_err)
+
+
 def object_approach(ctx: StepContext, pos_scale: float = 5.0) -> torch.Tensor:
   """exp(-pos_scale ‖Δp‖): a wide kernel that still rises as the object comes towards its target from tens of
   centimetres away, where `object_tracking`'s exp(-50 ·) is flat (0.007 at 10 cm). Weight 0 in MyoSuite."""
-  return torch.exp(-pos_scale * ctx.pos_err)
+  return object_position_tracking(ctx, pos_scale)
 
 
 def object_mimic(ctx: StepContext, pos_scale: float = 50.0, rot_weight: float = 0.1) -> torch.Tensor:
@@ -85,6 +94,7 @@ def termination(ctx: StepContext, terminated: torch.Tensor) -> torch.Tensor:
 
 TERMS: dict[str, Callable[..., torch.Tensor]] = {
   "object_tracking": object_tracking,
+  "object_position_tracking": object_position_tracking,
   "object_approach": object_approach,
   "object_mimic": object_mimic,
   "hand_object_proximity": hand_object_proximity,
@@ -99,6 +109,7 @@ TERMS: dict[str, Callable[..., torch.Tensor]] = {
 def _myosuite_weights() -> dict[str, float]:
   return {
     "object_tracking": 1.0,
+    "object_position_tracking": 0.0,
     "object_approach": 0.0,
     "hand_object_proximity": 1.0,
     "fingertips_to_object": 0.0,
