@@ -38,7 +38,7 @@ import tyro
 from myodex_warp.errors import MyoDexError
 
 if TYPE_CHECKING:
-  from myodex_warp.training.evaluate import EvalArgs
+  from myodex_warp.training.evaluate import CheckpointEval, EvalArgs
 
 
 @dataclass
@@ -116,24 +116,26 @@ def info_main(args: InfoArgs) -> None:
       print(f"{key:<18} {value}")
 
 
-def eval_main(args: EvalArgs) -> dict[float, dict]:
-  """`myodex eval`: evaluates a checkpoint per noise level and, for several levels, plots success against noise.
+def eval_main(args: EvalArgs) -> list[CheckpointEval]:
+  """`myodex eval`: evaluates checkpoints per noise level and, for several levels, plots success against noise.
 
   The command joins the two because evaluation (training layer) writes the documents that the noise plot
   (analysis layer, above it) reads.
   """
   from myodex_warp.analysis.noise import plot_noise_sweep
   from myodex_warp.training.eval_format import summary
-  from myodex_warp.training.evaluate import eval_dir, evaluate
+  from myodex_warp.training.evaluate import evaluate_checkpoints
 
-  out_dir = eval_dir(args.checkpoint, args.json)
-  docs = evaluate(args.checkpoint, args.tasks, args.episodes, args.noise_mm, args.device, args.kind, args.label, out_dir, args.targets, args.nthread)
-  for doc in docs.values():
-    print(summary(doc))
-  print(f"eval documents in {out_dir}")
-  if len(docs) > 1:
-    plot_noise_sweep({next(iter(docs.values()))["label"]: list(docs.values())}, out_dir / "noise.png")
-  return docs
+  results = evaluate_checkpoints(
+    args.checkpoint, args.tasks, args.episodes, args.noise_mm, args.device, args.kind, args.label, args.json, args.targets, args.nthread
+  )
+  for result in results:
+    for doc in result.docs.values():
+      print(summary(doc))
+    print(f"eval documents in {result.directory}")
+    if len(result.docs) > 1:
+      plot_noise_sweep({next(iter(result.docs.values()))["label"]: list(result.docs.values())}, result.directory / "noise.png")
+  return results
 
 
 # Each command's module is imported only when it runs, so `myodex tasks` starts without torch or warp. An entry

@@ -10,9 +10,11 @@
 #        directory already holds latest.pt resumes from it.
 # STOP_AT  training stops this many seconds after the script started (default 420), leaving time to evaluate;
 #        a checkpoint is written every SAVE_INTERVAL iterations (default 5), so a stop loses at most that much.
+# EVAL_LAST  how many of the checkpoints this call wrote are scored, the last ones (default 6); the best of the
+#        run's scored checkpoints travels back beside latest.pt.
 # RUN_ROOT keeps the run directories on the machine for a later call to resume (default runs/recipes).
-# Every run's metrics.jsonl, config.json, versions.json, eval documents and latest.pt land in OUT/results.tgz;
-# `myodex study --runs DIR...` makes the study's table and curves from them.
+# Every run's metrics.jsonl, config.json, versions.json, eval documents, latest.pt and best checkpoint land in
+# OUT/results.tgz; `myodex study --runs DIR...` makes the study's table and curves from them.
 set -uo pipefail
 out=${1:?usage: recipe_runs.sh OUT}
 res=$out/results
@@ -50,19 +52,22 @@ wait
 for r in "${runs[@]}"; do
   name=${r%%:*}
   tail -n 3 "$res/train_$name.log" | tee -a "$res/log.txt"
-  ckpt=$root/$name/latest.pt
-  [ -f "$ckpt" ] || { log "$name: no checkpoint"; continue; }
-  # Each evaluated checkpoint keeps its document under eval/iter<N>, where `myodex study` finds every one.
-  it=$(python -c "import sys, torch; print(torch.load(sys.argv[1], map_location='cpu', weights_only=False)['infos']['iteration'])" "$ckpt")
-  python -m myodex_warp eval --checkpoint "$ckpt" --device cuda --episodes "${EVAL_EPISODES:-64}" --label "$name" \
-    --json "$root/$name/eval/iter$it" > "$res/eval_$name.log" 2>&1 &
+  # The last EVAL_LAST checkpoints this call wrote, scored in one environment; each keeps its documents under
+  # eval/iter<N>, where `myodex study` finds every one. A deterministic policy can lose what its samples still
+  # do between two checkpoints (docs/training.md), so the call's best is kept beside the latest.
+  mapfile -t ckpts < <(find "$root/$name" -maxdepth 1 -name 'model_*.pt' -newer "$res/gpu.txt" | sort -V | tail -n "${EVAL_LAST:-6}")
+  [ ${#ckpts[@]} -gt 0 ] || { log "$name: no checkpoint this call"; continue; }
+  python -m myodex_warp eval --checkpoint "${ckpts[@]}" --device cuda --episodes "${EVAL_EPISODES:-64}" --label "$name" \
+    --json "$root/$name/eval" > "$res/eval_$name.log" 2>&1 &
 done
 wait
 for r in "${runs[@]}"; do
   name=${r%%:*}
-  tail -n 20 "$res/eval_$name.log" | grep -v "^Module" | tee -a "$res/log.txt"
+  grep -E "^\S.*samples|^  mean" "$res/eval_$name.log" | tee -a "$res/log.txt"
   mkdir -p "$res/runs/$name"
   cp -r "$root/$name"/{metrics.jsonl,config.json,versions.json,latest.pt,eval} "$res/runs/$name/" 2>/dev/null
+  best=$(python -c "import sys; from myodex_warp.analysis.study import load_run; print(load_run(sys.argv[1]).best_eval['checkpoint'])" "$root/$name") \
+    && cp "$best" "$res/runs/$name/" && log "$name: best $best"
 done
 log "done"
 tar czf "$out/results.tgz" -C "$res" .

@@ -432,9 +432,24 @@ def test_study_rows_name_the_flags_over_the_preset_and_the_latest_evaluation(tmp
   md = out.with_suffix(".md").read_text()
   flags = "--env.reference-starts 0.5 --env.physics.multiccd --env.physics.no-graph --env.actions.arm residual --ppo.gamma 0.99 --device cuda"
   assert f"| rsi | `--preset gpu {flags}` |" in md
-  assert "| NVIDIA H100 80GB HBM3 | 393.2k | 2.0 | 0.850 | 5.0 | 0.10 | 0.75 | 1/1 |" in md
+  assert "| NVIDIA H100 80GB HBM3 | 393.2k | 2.0 | 0.850 | 5.0 | 0.10 | 0.75 | 1/1 | 0.850 at 393.2k |" in md
   assert "| cup-drink1 | 0.85 / 5 / 0.10 / 0.75 | — |" in md
   assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_study_keeps_the_best_evaluation_beside_the_latest(tmp_path):
+  # S 0.3, 0.5, 0.5, 0.5, 0.2 at E 30, 30, 20, 20, 10 mm: the highest S, of it the lowest E, of those the later.
+  docs = {}
+  for i, (success, error) in enumerate([(0.3, 0.03), (0.5, 0.03), (0.5, 0.02), (0.5, 0.02), (0.2, 0.01)]):
+    doc = _eval("expert", "ham", {"hammer-use1": dict(_task(success), error=error)})
+    doc["mean"]["error"], doc["samples"], doc["checkpoint"] = error, 1000 * (i + 1), f"runs/ham/model_{i}.pt"
+    docs[f"iter{i}.json"] = doc
+  run = study.load_run(_study_run(tmp_path, "ham", dataclasses.asdict(gpu_preset(("hammer-use1",))), docs))
+  assert run.best_eval["checkpoint"] == "runs/ham/model_3.pt" and run.evals[-1]["checkpoint"] == "runs/ham/model_4.pt"
+  row = study.summary([run])[0]
+  assert (row["best"]["checkpoint"], row["best"]["samples"], row["best"]["mean"]["success"]) == ("runs/ham/model_3.pt", 4000, 0.5)
+  assert row["eval"]["samples"] == 5000
+  assert "| 0.200 | 10.0 | 0.10 | — | 0/1 | 0.500 at 4.0k |" in study.markdown([row], None)
 
 
 def test_study_names_the_checkpoint_a_fine_tune_started_from():

@@ -11,6 +11,7 @@ import pytest
 from myodex_warp import cli
 from myodex_warp.analysis import synergy
 from myodex_warp.sim.physics import MujocoPhysics
+from myodex_warp.training import runner as runner_lib
 from myodex_warp.training.evaluate import evaluate
 from tiny_runs import TASKS
 
@@ -103,6 +104,32 @@ def test_eval_on_one_thread_measures_what_every_core_does(prior, sweep, tmp_path
   assert threads == [1]
   name = "MyoDex-14_noise0mm.json"
   assert json.loads((tmp_path / name).read_text()) == json.loads((sweep / "eval" / name).read_text())
+
+
+def test_eval_of_several_checkpoints_scores_each_as_alone(prior, sweep, tmp_path):
+  # A second checkpoint of the same environment: the prior's weights halved, as if saved at iteration 1.
+  data = runner_lib.load_checkpoint(prior.checkpoint)
+  data["actor_state_dict"] = {k: v / 2 if k.startswith("mlp.") else v for k, v in data["actor_state_dict"].items()}
+  data["infos"]["iteration"] = 1
+  (tmp_path / "run").mkdir()
+  other = runner_lib.atomic_save(data, tmp_path / "run" / "model_1.pt")
+  argv = ["eval", "--episodes", "1", "--label", "MyoDex-14", "--kind", "finetune", "--json", str(tmp_path / "both")]
+  assert cli.main(argv + ["--checkpoint", str(other), str(prior.checkpoint)]) == 0
+  name = "MyoDex-14_noise0mm.json"
+  alone = evaluate(other, episodes=1, kind="finetune", label="MyoDex-14", out_dir=tmp_path / "alone")[0.0]
+  assert json.loads((tmp_path / "both" / "iter1" / name).read_text()) == alone
+  # One environment served both, and the second policy's episodes are what the sweep measured of it alone.
+  both = json.loads((tmp_path / "both" / "iter2" / name).read_text())
+  assert both == json.loads((sweep / "eval" / name).read_text())
+  assert alone["tasks"] != both["tasks"]
+
+
+def test_eval_refuses_checkpoints_of_different_environments(prior, tmp_path, capsys):
+  data = runner_lib.load_checkpoint(prior.checkpoint)
+  data["infos"]["env"]["actions"]["arm"] = "residual"
+  other = runner_lib.atomic_save(data, tmp_path / "residual.pt")
+  assert cli.main(["eval", "--checkpoint", str(prior.checkpoint), str(other), "--json", str(tmp_path)]) == 2
+  assert f"checkpoint {other} was trained in another environment than {prior.checkpoint}" in capsys.readouterr().err
 
 
 def test_report_from_run_directories(prior, sweep):

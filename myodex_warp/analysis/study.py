@@ -108,6 +108,13 @@ class StudyRun:
   def minutes(self) -> float:
     return float(self.metrics[-1]["wall_time"]) / 60.0 if self.metrics else 0.0
 
+  @property
+  def best_eval(self) -> dict | None:
+    """The evaluation of highest mean S, of lowest mean E among equals, the later among those; None if none."""
+    if not self.evals:
+      return None
+    return max(reversed(self.evals), key=lambda d: (d["mean"]["success"], -d["mean"]["error"]))
+
   def minutes_at(self, samples: int) -> float:
     """Minutes of training when the run had done `samples` (its first metrics line at or past them)."""
     for record in self.metrics:
@@ -148,12 +155,19 @@ def _mean_cells(doc: dict | None) -> list[str]:
   ]
 
 
+def _best_cell(best: dict | None) -> str:
+  return MISSING if best is None else f"{best['mean']['success']:.3f} at {si(best['samples'])}"
+
+
 def summary(runs: Sequence[StudyRun]) -> list[dict]:
-  """The study's rows: run, preset, flags, hardware, samples, minutes and its latest evaluation's means."""
+  """The study's rows: run, preset, flags, hardware, samples, minutes, its latest evaluation's means and tasks, and
+  its best evaluation (`StudyRun.best_eval`): between two checkpoints a deterministic policy can lose what the
+  next one regains, so the latest need not be the one to keep."""
   rows = []
   for run in runs:
     preset, flags = recipe_flags(run.config)
     last = run.evals[-1] if run.evals else None
+    best = run.best_eval
     rows.append(
       {
         "run": run.name,
@@ -165,6 +179,7 @@ def summary(runs: Sequence[StudyRun]) -> list[dict]:
         "eval": None
         if last is None
         else {"checkpoint": last["checkpoint"], "samples": last["samples"], "episodes": last["episodes"], "mean": last["mean"], "tasks": last["tasks"]},
+        "best": None if best is None else {"checkpoint": best["checkpoint"], "samples": best["samples"], "mean": best["mean"]},
       }
     )
   return rows
@@ -175,16 +190,20 @@ def markdown(rows: Sequence[dict], figure: str | None) -> str:
   lines = [
     "Every S, E (mm), O (rad), lifted (the share of episodes whose object rose 2 cm) and solved count is",
     "`myodex eval` of the run's latest evaluated checkpoint (deterministic actions from the pre-grasp); samples and",
-    "minutes are those of training.",
+    "minutes are those of training; best S is the highest of the run's evaluated checkpoints, at the samples it was",
+    "trained on.",
     "",
   ]
   runs_table = []
   for row in rows:
     flags = " ".join(row["flags"]) or "(the preset)"
     runs_table.append(
-      [row["run"], f"`--preset {row['preset']} {flags}`", row["hardware"], si(row["samples"]), f"{row['minutes']:.1f}", *_mean_cells(row["eval"])]
+      [
+        row["run"], f"`--preset {row['preset']} {flags}`", row["hardware"], si(row["samples"]), f"{row['minutes']:.1f}",
+        *_mean_cells(row["eval"]), _best_cell(row["best"]),
+      ]  # fmt: skip
     )
-  lines += markdown_table(["run", "settings", "card", "samples", "minutes", "S", "E", "O", "lifted", "solved"], runs_table)
+  lines += markdown_table(["run", "settings", "card", "samples", "minutes", "S", "E", "O", "lifted", "solved", "best S"], runs_table)
   tasks = sorted({task for row in rows if row["eval"] for task in row["eval"]["tasks"]})
   if tasks:
     lines += ["", "Per task, S / E (mm) / O (rad) / lifted:", ""]

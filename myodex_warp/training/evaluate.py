@@ -4,8 +4,9 @@ Each task gets `episodes` worlds that run one full episode from the task's pre-g
 ends early starts another, which counts when it finishes within the same `episode_length` steps. One
 evaluation is made per noise level on the observed object position. The result is the eval document of
 `myodex_warp.training.eval_format` (`"format": "myodex-eval/1"`), written to
-`<out_dir>/<label>_noise<mm>mm.json` (default out_dir: `eval/` beside the checkpoint). `myodex eval` also
-plots a sweep of several levels (`myodex_warp.cli.eval_main`).
+`<out_dir>/<label>_noise<mm>mm.json` (default out_dir: `eval/` beside the checkpoint), for several checkpoints
+of one environment to `<out_dir>/iter<N>/`. `myodex eval` also plots a sweep of several levels
+(`myodex_warp.cli.eval_main`).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, NamedTuple
 
 import torch
 import tyro
@@ -122,37 +123,84 @@ def evaluate(
   the checkpoint's, every CPU core unless its training set fewer); the metrics do not depend on it.
   Returns {noise_mm: eval document} and writes each document (see the module docstring).
   """
-  checkpoint = Path(checkpoint)
-  data = load_checkpoint(checkpoint)
-  infos = data["infos"]
-  kind = kind or infos["kind"]
-  if kind not in KINDS:
-    raise unknown_value("eval kind", kind, KINDS)
+  return evaluate_checkpoints((checkpoint,), tasks, episodes, noise_mm, device, kind, label, out_dir, targets, nthread)[0].docs
+
+
+class CheckpointEval(NamedTuple):
+  """A checkpoint's eval documents, {noise_mm: document}, and the directory they were written to."""
+
+  directory: Path
+  docs: dict[float, dict]
+
+
+def evaluate_checkpoints(
+  checkpoints: Sequence[str | Path],
+  tasks: Sequence[str] = (),
+  episodes: int = 10,
+  noise_mm: Sequence[float] = (0.0,),
+  device: str = "cpu",
+  kind: str = "",
+  label: str = "",
+  out_dir: str | Path | None = None,
+  targets: str = "",
+  nthread: int | None = None,
+) -> list[CheckpointEval]:
+  """Evaluates several checkpoints of one environment (a run's, or runs' of one config) as `evaluate` does one,
+  in one environment built once: on a GPU its compilation and graph capture take longer than the episodes.
+
+  Each checkpoint's documents go to `iter<N>/` (N its training iteration) under its directory (`out_dir`, or
+  `eval/` beside it), where `myodex study` finds every one, so that a run's checkpoints can be scored side by
+  side and one chosen by what its policy does. A single checkpoint's go to the directory itself. Returns one
+  `CheckpointEval` per checkpoint, in their order.
+  """
+  if not checkpoints:
+    raise MyoDexError("no checkpoint given; e.g. --checkpoint runs/<run>/latest.pt")
   if episodes < 1:
     raise MyoDexError(f"episodes is {episodes}; evaluate at least 1 episode per task")
   if not noise_mm:
     raise MyoDexError("no noise level given; e.g. --noise-mm 0 or --noise-mm 0,10,20,50,100")
   if any(level < 0 for level in noise_mm):
     raise MyoDexError(f"noise_mm {list(noise_mm)} has a negative level; give standard deviations in mm >= 0")
-  label = label or checkpoint.parent.name
-  names = tuple(t.name for t in registry.resolve(tuple(tasks) or tuple(infos["tasks"])))
-  env_cfg = env_cfg_from_infos(infos, targets, tasks=names, num_envs=len(names) * episodes, device=device)
-  if nthread is not None:
-    env_cfg = replace(env_cfg, physics=replace(env_cfg.physics, nthread=nthread))
+  checkpoints = [Path(c) for c in checkpoints]
+  loaded = [load_checkpoint(c) for c in checkpoints]
+  kinds = [kind or data["infos"]["kind"] for data in loaded]
+  for name in kinds:
+    if name not in KINDS:
+      raise unknown_value("eval kind", name, KINDS)
+  names = tuple(t.name for t in registry.resolve(tuple(tasks) or tuple(loaded[0]["infos"]["tasks"])))
+
+  def environment(infos: dict) -> EnvCfg:
+    cfg = env_cfg_from_infos(infos, targets, tasks=names, num_envs=len(names) * episodes, device=device)
+    return cfg if nthread is None else replace(cfg, physics=replace(cfg.physics, nthread=nthread))
+
+  env_cfg = environment(loaded[0]["infos"])
+  for checkpoint, data in zip(checkpoints[1:], loaded[1:]):
+    if environment(data["infos"]) != env_cfg:
+      raise MyoDexError(
+        f"checkpoint {checkpoint} was trained in another environment than {checkpoints[0]}; "
+        "evaluate checkpoints of different environments in separate calls"
+      )
   env = MyoDexEnv(env_cfg)
-  actor = load_policy(data, env, str(checkpoint))
-  out_dir = eval_dir(checkpoint, out_dir)
-  out_dir.mkdir(parents=True, exist_ok=True)
-  docs = {}
-  for level in noise_mm:
-    # The environment reads the noise level at every observation, so one environment serves every level.
-    env.cfg.observations.noise_mm = float(level)
-    doc = eval_document(str(checkpoint), infos, kind, label, episodes, level, env_cfg, run_episodes(env, actor))
-    # The backends warn of buffers that overflowed during the level's episodes, whose metrics are then wrong.
-    env.physics.overflow()
-    atomic_write_text(out_dir / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', label)}_noise{level:g}mm.json", json.dumps(doc, indent=2))
-    docs[float(level)] = doc
-  return docs
+  results = []
+  for checkpoint, data, run_kind in zip(checkpoints, loaded, kinds):
+    infos = data["infos"]
+    actor = load_policy(data, env, str(checkpoint))
+    where = eval_dir(checkpoint, out_dir)
+    if len(checkpoints) > 1:
+      where = where / f"iter{infos['iteration']}"
+    where.mkdir(parents=True, exist_ok=True)
+    name = label or checkpoint.parent.name
+    docs = {}
+    for level in noise_mm:
+      # The environment reads the noise level at every observation, so one environment serves every level.
+      env.cfg.observations.noise_mm = float(level)
+      doc = eval_document(str(checkpoint), infos, run_kind, name, episodes, level, env_cfg, run_episodes(env, actor))
+      # The backends warn of buffers that overflowed during the level's episodes, whose metrics are then wrong.
+      env.physics.overflow()
+      atomic_write_text(where / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', name)}_noise{level:g}mm.json", json.dumps(doc, indent=2))
+      docs[float(level)] = doc
+    results.append(CheckpointEval(where, docs))
+  return results
 
 
 def noise_levels(values: list[str]) -> tuple[float, ...]:
@@ -178,7 +226,9 @@ NOISE_LEVELS = tyro.constructors.PrimitiveConstructorSpec(
 class EvalArgs:
   """Evaluate a checkpoint's deterministic policy: success, error, orientation and solved per task."""
 
-  checkpoint: str
+  checkpoint: tuple[str, ...]
+  """One checkpoint, or several of one environment (e.g. a run's `model_*.pt`), each scored in
+  `iter<N>/` under its eval directory."""
   tasks: tuple[str, ...] = ()
   """Tasks or splits (default: the tasks the checkpoint was trained on)."""
   episodes: int = 10
