@@ -164,9 +164,9 @@ def evaluate_checkpoints(
   checkpoints = [Path(c) for c in checkpoints]
   loaded = [load_checkpoint(c) for c in checkpoints]
   kinds = [kind or data["infos"]["kind"] for data in loaded]
-  for name in kinds:
-    if name not in KINDS:
-      raise unknown_value("eval kind", name, KINDS)
+  for run_kind in kinds:
+    if run_kind not in KINDS:
+      raise unknown_value("eval kind", run_kind, KINDS)
   names = tuple(t.name for t in registry.resolve(tuple(tasks) or tuple(loaded[0]["infos"]["tasks"])))
 
   def environment(infos: dict) -> EnvCfg:
@@ -180,16 +180,24 @@ def evaluate_checkpoints(
         f"checkpoint {checkpoint} was trained in another environment than {checkpoints[0]}; "
         "evaluate checkpoints of different environments in separate calls"
       )
-  env = MyoDexEnv(env_cfg)
-  results = []
-  for checkpoint, data, run_kind in zip(checkpoints, loaded, kinds):
-    infos = data["infos"]
-    actor = load_policy(data, env, str(checkpoint))
+  places = []
+  for checkpoint, data in zip(checkpoints, loaded):
     where = eval_dir(checkpoint, out_dir)
     if len(checkpoints) > 1:
-      where = where / f"iter{infos['iteration']}"
+      where = where / f"iter{data['infos']['iteration']}"
+    places.append((where, label or checkpoint.parent.name))
+  for i, place in enumerate(places):
+    if place in places[:i]:
+      raise MyoDexError(
+        f"checkpoints {checkpoints[places.index(place)]} and {checkpoints[i]} would write the same eval documents "
+        f"({place[0]}, label {place[1]!r}); give checkpoints of different iterations, or evaluate them in separate calls"
+      )
+  env = MyoDexEnv(env_cfg)
+  results = []
+  for checkpoint, data, run_kind, (where, name) in zip(checkpoints, loaded, kinds, places):
+    infos = data["infos"]
+    actor = load_policy(data, env, str(checkpoint))
     where.mkdir(parents=True, exist_ok=True)
-    name = label or checkpoint.parent.name
     docs = {}
     for level in noise_mm:
       # The environment reads the noise level at every observation, so one environment serves every level.
