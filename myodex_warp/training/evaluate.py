@@ -104,26 +104,10 @@ def eval_dir(checkpoint: str | Path, out_dir: str | Path | None = None) -> Path:
   return Path(out_dir) if out_dir else Path(checkpoint).parent / "eval"
 
 
-def evaluate(
-  checkpoint: str | Path,
-  tasks: Sequence[str] = (),
-  episodes: int = 10,
-  noise_mm: Sequence[float] = (0.0,),
-  device: str = "cpu",
-  kind: str = "",
-  label: str = "",
-  out_dir: str | Path | None = None,
-  targets: str = "",
-  nthread: int | None = None,
-) -> dict[float, dict]:
-  """Evaluates `checkpoint` on `tasks` (default: the tasks it was trained on) once per noise level.
-
-  `kind` defaults to the run's kind (student checkpoints are `student`), `label` to the run directory's name,
-  `targets` to the checkpoint's (another setting warns). `nthread` sets the MuJoCo C backend's thread count (default:
-  the checkpoint's, every CPU core unless its training set fewer); the metrics do not depend on it.
-  Returns {noise_mm: eval document} and writes each document (see the module docstring).
-  """
-  return evaluate_checkpoints((checkpoint,), tasks, episodes, noise_mm, device, kind, label, out_dir, targets, nthread)[0].docs
+def evaluate(checkpoint: str | Path, **options) -> dict[float, dict]:
+  """Evaluates `checkpoint` on its tasks (or `tasks`) once per noise level; returns {noise_mm: eval document} and
+  writes each document to `out_dir` (see the module docstring). `options` are `evaluate_checkpoints`'s."""
+  return evaluate_checkpoints((checkpoint,), **options)[0].docs
 
 
 class CheckpointEval(NamedTuple):
@@ -145,8 +129,13 @@ def evaluate_checkpoints(
   targets: str = "",
   nthread: int | None = None,
 ) -> list[CheckpointEval]:
-  """Evaluates several checkpoints of one environment (a run's, or runs' of one config) as `evaluate` does one,
-  in one environment built once: on a GPU its compilation and graph capture take longer than the episodes.
+  """Evaluates checkpoints of one environment (a run's, or runs' of one config) on `tasks` (default: the tasks
+  they were trained on) once per noise level, in one environment built once: on a GPU its compilation and graph
+  capture take longer than the episodes.
+
+  `kind` defaults to each run's kind (student checkpoints are `student`), `label` to each run directory's name,
+  `targets` to the checkpoints' (another setting warns). `nthread` sets the MuJoCo C backend's thread count
+  (default: the checkpoints', every CPU core unless their training set fewer); the metrics do not depend on it.
 
   Each checkpoint's documents go to `iter<N>/` (N its training iteration) under its directory (`out_dir`, or
   `eval/` beside it), where `myodex study` finds every one, so that a run's checkpoints can be scored side by
