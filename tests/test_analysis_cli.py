@@ -130,6 +130,12 @@ def test_eval_refuses_checkpoints_of_different_environments(prior, tmp_path, cap
   other = runner_lib.atomic_save(data, tmp_path / "residual.pt")
   assert cli.main(["eval", "--checkpoint", str(prior.checkpoint), str(other), "--json", str(tmp_path)]) == 2
   assert f"checkpoint {other} was trained in another environment than {prior.checkpoint}" in capsys.readouterr().err
+  # A checkpoint of one of the prior's tasks only: evaluated beside the prior it would be scored on both.
+  data = runner_lib.load_checkpoint(prior.checkpoint)
+  data["infos"]["tasks"] = [TASKS[0]]
+  one_task = runner_lib.atomic_save(data, tmp_path / "one_task.pt")
+  assert cli.main(["eval", "--checkpoint", str(prior.checkpoint), str(one_task), "--json", str(tmp_path)]) == 2
+  assert f"checkpoint {one_task} was trained in another environment" in capsys.readouterr().err
   # latest.pt and model_2.pt are the same iteration's: their documents would overwrite each other.
   assert cli.main(["eval", "--checkpoint", str(prior.checkpoint), str(prior.run_dir / "model_2.pt"), "--json", str(tmp_path)]) == 2
   assert f"{prior.run_dir / 'model_2.pt'} would write the same eval documents" in capsys.readouterr().err

@@ -156,9 +156,11 @@ def evaluate_checkpoints(
   for run_kind in kinds:
     if run_kind not in KINDS:
       raise unknown_value("eval kind", run_kind, KINDS)
-  names = tuple(t.name for t in registry.resolve(tuple(tasks) or tuple(loaded[0]["infos"]["tasks"])))
 
   def environment(infos: dict) -> EnvCfg:
+    # Each checkpoint's own tasks where none are given, so that experts of different tasks are not compared
+    # as one environment and scored on the first one's tasks.
+    names = tuple(t.name for t in registry.resolve(tuple(tasks) or tuple(infos["tasks"])))
     cfg = env_cfg_from_infos(infos, targets, tasks=names, num_envs=len(names) * episodes, device=device)
     return cfg if nthread is None else replace(cfg, physics=replace(cfg.physics, nthread=nthread))
 
