@@ -81,13 +81,10 @@ def load_prior(path: str | Path, noise_std: float = 0.0) -> Prior:
 
 
 def set_noise_std(actor: torch.nn.Module, std: float) -> None:
-  """Sets the Gaussian action noise of an rsl-rl actor to `std` in every action, in its own parametrisation."""
-  distribution = actor.distribution
+  """Sets the Gaussian action noise of an actor to `std` in every action; the project's actors keep it as a
+  log-std (`training.config`'s `std_type: "log"`)."""
   with torch.no_grad():
-    if distribution.std_type == "log":
-      distribution.log_std_param.fill_(math.log(std))
-    else:
-      distribution.std_param.fill_(std)
+    actor.distribution.log_std_param.fill_(math.log(std))
 
 
 def solve_summary(records: list[dict], budgets: tuple[int, ...], solve_success: float) -> dict:
