@@ -437,6 +437,13 @@ def test_object_position_tracking_ignores_the_rotation_that_object_tracking_coun
   assert rewards.RewardCfg().weights["object_position_tracking"] == 0.0
 
 
+def test_object_precision_is_a_narrow_kernel_of_the_position_error():
+  """exp(-200 ‖Δp‖) at 0, 0.5 and 1.5 cm (1, e^-1, e^-3), weight 0 unless set."""
+  ctx = SimpleNamespace(pos_err=torch.tensor([0.0, 0.005, 0.015]))
+  np.testing.assert_allclose(rewards.object_precision(ctx).numpy(), [1.0, 0.36787944, 0.04978707], rtol=1e-6)
+  assert rewards.RewardCfg().weights["object_precision"] == 0.0
+
+
 def test_object_approach_is_a_wide_kernel_of_the_position_error():
   """exp(-5 ‖Δp‖) at 0, 10 and 30 cm (1, e^-0.5, e^-1.5), and a weight that adds it to MyoSuite's sum."""
   ctx = SimpleNamespace(pos_err=torch.tensor([0.0, 0.1, 0.3]))

@@ -44,6 +44,13 @@ def object_approach(ctx: StepContext, pos_scale: float = 5.0) -> torch.Tensor:
   return object_position_tracking(ctx, pos_scale)
 
 
+def object_precision(ctx: StepContext, pos_scale: float = 200.0) -> torch.Tensor:
+  """exp(-pos_scale ‖Δp‖): a narrow kernel for the last centimetre that success counts (‖Δp‖ < 1 cm), where
+  `object_position_tracking`'s exp(-50 ·) changes by 0.14 from 1.5 to 0.5 cm and this one by 0.32 (0.05 to 0.37).
+  Weight 0 in MyoSuite."""
+  return object_position_tracking(ctx, pos_scale)
+
+
 def object_mimic(ctx: StepContext, pos_scale: float = 50.0, rot_weight: float = 0.1) -> torch.Tensor:
   """exp(-pos_scale (‖Δp‖ + rot_weight φ/π)), φ the shortest angle between object and target: TCDM's
   `ObjectMimic` term."""
@@ -96,6 +103,7 @@ TERMS: dict[str, Callable[..., torch.Tensor]] = {
   "object_tracking": object_tracking,
   "object_position_tracking": object_position_tracking,
   "object_approach": object_approach,
+  "object_precision": object_precision,
   "object_mimic": object_mimic,
   "hand_object_proximity": hand_object_proximity,
   "fingertips_to_object": fingertips_to_object,
@@ -111,6 +119,7 @@ def _myosuite_weights() -> dict[str, float]:
     "object_tracking": 1.0,
     "object_position_tracking": 0.0,
     "object_approach": 0.0,
+    "object_precision": 0.0,
     "hand_object_proximity": 1.0,
     "fingertips_to_object": 0.0,
     "lift_bonus": 1.0,
