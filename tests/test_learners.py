@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import math
 import os
 
 import pytest
@@ -278,3 +279,30 @@ def test_a_group_over_a_used_directory_is_refused(tmp_path):
     learners_lib.train_learners(_cfg(tmp_path, "g", ("cup-drink1",)))
   assert not (tmp_path / "g" / "expert_cup-drink1").exists()
   assert (tmp_path / "g" / "config.json").read_text() == "{}"
+
+
+@pytest.mark.slow
+def test_learners_with_a_prior_start_from_the_given_noise(runs, alone):
+  """--noise-std sets the action noise of the learners with a prior, not of those from scratch; one update of 8
+  Adam steps at a fixed rate of 1e-3 moves a log-std by at most about 0.008."""
+  prior = alone.run_dirs["expert_airplane-fly1"] / "latest.pt"
+  cfg = _cfg(runs, "noise", ("cup-drink1", f"airplane-fly1={prior}"))
+  cfg = dataclasses.replace(
+    cfg, noise_std=0.05, ppo=dataclasses.replace(cfg.ppo, schedule="fixed"), runner=dataclasses.replace(cfg.runner, max_iterations=1)
+  )
+  result = learners_lib.train_learners(cfg)
+  log_std = lambda path: runner_lib.load_checkpoint(path)["actor_state_dict"]["distribution.log_std_param"]  # noqa: E731
+  assert torch.all((log_std(prior) - math.log(0.05)).abs() > 1.0)
+  tuned = log_std(result.run_dirs["finetune_airplane-fly1"] / "latest.pt")
+  assert torch.all((tuned - math.log(0.05)).abs() < 0.02)
+  scratch = log_std(result.run_dirs["expert_cup-drink1"] / "latest.pt")
+  assert torch.all((scratch - math.log(cfg.ppo.init_noise_std)).abs() < 0.02)
+  recorded = json.loads((result.run_dirs["finetune_airplane-fly1"] / "config.json").read_text())
+  assert recorded["noise_std"] == 0.05
+
+
+def test_learners_refuse_a_bad_noise_std_before_writing(tmp_path):
+  cfg = dataclasses.replace(_cfg(tmp_path, "g", ("cup-drink1",)), noise_std=-0.1)
+  with pytest.raises(MyoDexError, match=r"noise_std -0.1 is not a standard deviation"):
+    learners_lib.train_learners(cfg)
+  assert not (tmp_path / "g").exists()

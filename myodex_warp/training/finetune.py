@@ -62,11 +62,16 @@ class FinetuneCfg(TrainCfg):
   whose deterministic policy has parted from its sampled one (docs/training.md) explores with less noise."""
 
 
+def check_noise_std(noise_std: float) -> None:
+  """MyoDexError unless `noise_std` is a standard deviation (> 0) or 0, which keeps the prior's."""
+  if not (noise_std >= 0.0 and math.isfinite(noise_std)):
+    raise MyoDexError(f"noise_std {noise_std} is not a standard deviation; give one > 0, or 0 to keep the prior's")
+
+
 def load_prior(path: str | Path, noise_std: float = 0.0) -> Prior:
   """A `prior` hook for `train` that copies the checkpoint's actor and critic (with normalisers) into the runner,
   and then, where `noise_std` > 0, sets the actor's action noise to that standard deviation."""
-  if not (noise_std >= 0.0 and math.isfinite(noise_std)):
-    raise MyoDexError(f"noise_std {noise_std} is not a standard deviation; give one > 0, or 0 to keep the prior's")
+  check_noise_std(noise_std)
   data = load_checkpoint(path)
 
   def apply(runner: OnPolicyRunner, env: MyoDexEnv) -> None:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -44,7 +45,7 @@ from myodex_warp.tasks import registry
 from myodex_warp.training import config as cfg_lib
 from myodex_warp.training.batched_ppo import BatchedPPO, StackedModel, template_models
 from myodex_warp.training.config import TrainCfg
-from myodex_warp.training.finetune import FinetuneCfg, _paper_budgets, solve_summary
+from myodex_warp.training.finetune import FinetuneCfg, _paper_budgets, check_noise_std, solve_summary
 from myodex_warp.training.runner import (
   LATEST,
   METRICS,
@@ -75,6 +76,9 @@ class LearnersCfg(TrainCfg):
   budgets: tuple[int, ...] = field(default_factory=_paper_budgets)
   """Sample budgets of the learners' finetune.json (as `train/finetune.py`)."""
   solve_success: float = 0.8
+  noise_std: float = 0.0
+  """The action noise's standard deviation (every action) the learners with a prior start from; 0 keeps each
+  prior's (as `train/finetune.py --noise-std`)."""
 
 
 @dataclass(frozen=True)
@@ -143,7 +147,7 @@ def learner_cfg(cfg: LearnersCfg, learner: Learner, group_dir: Path) -> TrainCfg
     resume=None,
   )
   if learner.prior:
-    return cfg_lib.resolved(FinetuneCfg(**base, prior=learner.prior, budgets=cfg.budgets, solve_success=cfg.solve_success))
+    return cfg_lib.resolved(FinetuneCfg(**base, prior=learner.prior, budgets=cfg.budgets, solve_success=cfg.solve_success, noise_std=cfg.noise_std))
   return cfg_lib.resolved(TrainCfg(**base))
 
 
@@ -252,8 +256,11 @@ def build_algorithm(cfg: TrainCfg, env: MyoDexEnv, seeds: list[int]) -> BatchedP
   return BatchedPPO(actor, critic, cfg.ppo, generators, env.num_envs // k, cfg.runner.num_steps_per_env, env.obs)
 
 
-def _load_start(alg: BatchedPPO, env: MyoDexEnv, learners: list[Learner], run_dirs: dict[str, Path], priors: dict, resume: bool) -> Progress:
-  """Loads each learner's prior (a fresh group) or its checkpoint of the common iteration (a resumed one)."""
+def _load_start(
+  alg: BatchedPPO, env: MyoDexEnv, learners: list[Learner], run_dirs: dict[str, Path], priors: dict, resume: bool, noise_std: float
+) -> Progress:
+  """Loads each learner's prior (a fresh group), its action noise set to `noise_std` where that is > 0, or its
+  checkpoint of the common iteration (a resumed one)."""
   if not resume:
     for i, learner in enumerate(learners):
       if learner.prior:
@@ -262,6 +269,9 @@ def _load_start(alg: BatchedPPO, env: MyoDexEnv, learners: list[Learner], run_di
         if "critic_state_dict" not in data:
           raise MyoDexError(f"prior {learner.prior} has no critic (a distilled student?); fine-tune from a PPO checkpoint")
         alg.load(i, data, optimizer=False)
+        if noise_std > 0.0:
+          with torch.no_grad():
+            alg.actor.params["distribution.log_std_param"][i].fill_(math.log(noise_std))
     return Progress()
   group_dir = next(iter(run_dirs.values())).parent
   iteration = _resume_point(group_dir, learners)
@@ -287,6 +297,7 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
     cfg, group_dir = _resumed_group_cfg(cfg)
   learners = parse_learners(cfg.learners)
   # Checked before the group directory exists, so that a bad value leaves nothing behind.
+  check_noise_std(cfg.noise_std)
   for learner in learners:
     learner_cfg(cfg, learner, Path(cfg.runner.log_root))
   env_cfg = group_env_cfg(cfg, learners)
@@ -309,7 +320,7 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
   world_learner = torch.arange(k, device=env.device).repeat_interleave(n)
   env.metrics = LearnerMetrics(world_learner, env.metrics.success_frames, env.device, env.metrics.hold_last)
   alg = build_algorithm(cfg, env, [learner_seed(cfg.seed, learner.task) for learner in learners])
-  progress = _load_start(alg, env, learners, run_dirs, priors, resume)
+  progress = _load_start(alg, env, learners, run_dirs, priors, resume, cfg.noise_std)
   train_cfg = cfg_lib.rsl_rl_cfg(cfg)
 
   total = cfg_lib.total_iterations(cfg)
