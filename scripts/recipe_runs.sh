@@ -6,8 +6,10 @@
 #
 # RUNS   ';'-separated runs, each a name and the flags it adds to the gpu preset of train/multitask.py, e.g.
 #        "base:;rsi:--env.reference-starts 0.5". A run whose flags name `--prior CHECKPOINT` starts from that
-#        checkpoint's weights with train/finetune.py (one task, in a run of its own with its own config). A run whose
-#        directory already holds latest.pt resumes from it.
+#        checkpoint's weights with train/finetune.py (one task, in a run of its own with its own config); one whose
+#        flags name `--learners TASK...` trains a group of single-task learners side by side with
+#        train/learners.py (a run directory per learner inside the run's). A run whose directory already holds
+#        latest.pt (a group: a learner's) resumes from it.
 # STOP_AT  training stops this many seconds after the script started (default 420), leaving time to evaluate;
 #        a checkpoint is written every SAVE_INTERVAL iterations (default 5), so a stop loses at most that much.
 # EVAL_LAST  how many of the checkpoints this call wrote are scored, the last ones (default 6); the best of the
@@ -23,7 +25,9 @@ mkdir -p "$res" "$root"
 export MYODEX_WARP_CACHE=$PWD/.device-cache PYTHONUNBUFFERED=1 WARP_CACHE_PATH=$PWD/.warp-cache
 IFS=';' read -ra runs <<< "${RUNS:?set RUNS}"
 # The fine-tuning script for a run that starts from a checkpoint, the multi-task one otherwise.
-script() { case " $1 " in *" --prior "*) echo train/finetune.py ;; *) echo train/multitask.py ;; esac; }
+script() { case " $1 " in *" --learners "*) echo train/learners.py ;; *" --prior "*) echo train/finetune.py ;; *) echo train/multitask.py ;; esac; }
+# The run directories of a run: its own, or a group's learners'.
+run_dirs() { if [ "$(script "$2")" = train/learners.py ]; then find "$root/$1" -mindepth 1 -maxdepth 1 -type d | sort; else echo "$root/$1"; fi; }
 log() { echo "== $(date -u +%H:%M:%S) $*" | tee -a "$res/log.txt"; }
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$res/gpu.txt"
 # A fresh machine compiles MuJoCo Warp's kernels for minutes; one short run fills the kernel cache first, so
@@ -43,7 +47,7 @@ log "training ${#runs[@]} runs side by side for $budget s"
 for r in "${runs[@]}"; do
   name=${r%%:*}
   resume=()
-  [ -f "$root/$name/latest.pt" ] && resume=(--resume "$root/$name")
+  compgen -G "$root/$name/latest.pt" > /dev/null || compgen -G "$root/$name/*/latest.pt" > /dev/null && resume=(--resume "$root/$name")
   timeout "$budget" python "$(script "${r#*:}")" --device cuda --preset gpu --runner.max-samples 1000000000 \
     --runner.save-interval "${SAVE_INTERVAL:-5}" --runner.log-root "$root" --runner.run-name "$name" ${r#*:} "${resume[@]}" \
     > "$res/train_$name.log" 2>&1 &
@@ -52,22 +56,33 @@ wait
 for r in "${runs[@]}"; do
   name=${r%%:*}
   tail -n 3 "$res/train_$name.log" | tee -a "$res/log.txt"
-  # The last EVAL_LAST checkpoints this call wrote, scored in one environment; each keeps its documents under
-  # eval/iter<N>, where `myodex study` finds every one. A deterministic policy can lose what its samples still
-  # do between two checkpoints (docs/training.md), so the call's best is kept beside the latest.
-  mapfile -t ckpts < <(find "$root/$name" -maxdepth 1 -name 'model_*.pt' -newer "$res/gpu.txt" | sort -V | tail -n "${EVAL_LAST:-6}")
-  [ ${#ckpts[@]} -gt 0 ] || { log "$name: no checkpoint this call"; continue; }
-  python -m myodex_warp eval --checkpoint "${ckpts[@]}" --device cuda --episodes "${EVAL_EPISODES:-64}" --label "$name" \
-    --json "$root/$name/eval" > "$res/eval_$name.log" 2>&1 &
+  mapfile -t dirs < <(run_dirs "$name" "${r#*:}")
+  for dir in "${dirs[@]}"; do
+    label=$name; [ "$dir" = "$root/$name" ] || label=${name}_$(basename "$dir")
+    # The last EVAL_LAST checkpoints this call wrote, scored in one environment; each keeps its documents under
+    # eval/iter<N>, where `myodex study` finds every one. A deterministic policy can lose what its samples still
+    # do between two checkpoints (docs/training.md), so the call's best is kept beside the latest.
+    mapfile -t ckpts < <(find "$dir" -maxdepth 1 -name 'model_*.pt' -newer "$res/gpu.txt" | sort -V | tail -n "${EVAL_LAST:-6}")
+    [ ${#ckpts[@]} -gt 0 ] || { log "$label: no checkpoint this call"; continue; }
+    python -m myodex_warp eval --checkpoint "${ckpts[@]}" --device cuda --episodes "${EVAL_EPISODES:-64}" --label "$label" \
+      --json "$dir/eval" > "$res/eval_$label.log" 2>&1 &
+  done
 done
 wait
 for r in "${runs[@]}"; do
   name=${r%%:*}
-  grep -E "^\S.*samples|^  mean" "$res/eval_$name.log" | tee -a "$res/log.txt"
-  mkdir -p "$res/runs/$name"
-  cp -r "$root/$name"/{metrics.jsonl,config.json,versions.json,latest.pt,eval} "$res/runs/$name/" 2>/dev/null
-  best=$(python -c "import sys; from myodex_warp.analysis.study import load_run; print(load_run(sys.argv[1]).best_eval['checkpoint'])" "$root/$name") \
-    && cp "$best" "$res/runs/$name/" && log "$name: best $best"
+  mapfile -t dirs < <(run_dirs "$name" "${r#*:}")
+  for dir in "${dirs[@]}"; do
+    label=$name; dest=$res/runs/$name
+    [ "$dir" = "$root/$name" ] || { label=${name}_$(basename "$dir"); dest=$dest/$(basename "$dir"); }
+    grep -E "^\S.*samples|^  mean" "$res/eval_$label.log" 2>/dev/null | tee -a "$res/log.txt"
+    mkdir -p "$dest"
+    cp -r "$dir"/{metrics.jsonl,config.json,versions.json,finetune.json,latest.pt,eval} "$dest/" 2>/dev/null
+    best=$(python -c "import sys; from myodex_warp.analysis.study import load_run; print(load_run(sys.argv[1]).best_eval['checkpoint'])" "$dir") \
+      && cp "$best" "$dest/" && log "$label: best $best"
+  done
+  # A group's own config and versions, beside its learners'.
+  [ "$(script "${r#*:}")" = train/learners.py ] && cp "$root/$name"/{config.json,versions.json} "$res/runs/$name/" 2>/dev/null
 done
 log "done"
 tar czf "$out/results.tgz" -C "$res" .
