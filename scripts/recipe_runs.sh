@@ -24,7 +24,8 @@ root=${RUN_ROOT:-runs/recipes}
 mkdir -p "$res" "$root"
 export MYODEX_WARP_CACHE=$PWD/.device-cache PYTHONUNBUFFERED=1 WARP_CACHE_PATH=$PWD/.warp-cache
 IFS=';' read -ra runs <<< "${RUNS:?set RUNS}"
-# The fine-tuning script for a run that starts from a checkpoint, the multi-task one otherwise.
+# The script of a run: the learners' for a group, the fine-tuning one for a run that starts from a checkpoint,
+# the multi-task one otherwise.
 script() { case " $1 " in *" --learners "*) echo train/learners.py ;; *" --prior "*) echo train/finetune.py ;; *) echo train/multitask.py ;; esac; }
 # The run directories of a run: its own, or a group's learners'.
 run_dirs() { if [ "$(script "$2")" = train/learners.py ]; then find "$root/$1" -mindepth 1 -maxdepth 1 -type d | sort; else echo "$root/$1"; fi; }
