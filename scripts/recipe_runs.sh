@@ -29,6 +29,9 @@ IFS=';' read -ra runs <<< "${RUNS:?set RUNS}"
 script() { case " $1 " in *" --learners "*) echo train/learners.py ;; *" --prior "*) echo train/finetune.py ;; *) echo train/multitask.py ;; esac; }
 # The run directories of a run: its own, or a group's learners'.
 run_dirs() { if [ "$(script "$2")" = train/learners.py ]; then find "$root/$1" -mindepth 1 -maxdepth 1 -type d | sort; else echo "$root/$1"; fi; }
+# A run directory's path under RUN_ROOT (`NAME` or `NAME/LEARNER`), and the label of its eval documents and logs.
+relative() { echo "${1#"$root"/}"; }
+label() { relative "$1" | tr / _; }
 log() { echo "== $(date -u +%H:%M:%S) $*" | tee -a "$res/log.txt"; }
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$res/gpu.txt"
 # A fresh machine compiles MuJoCo Warp's kernels for minutes; one short run fills the kernel cache first, so
@@ -59,7 +62,7 @@ for r in "${runs[@]}"; do
   tail -n 3 "$res/train_$name.log" | tee -a "$res/log.txt"
   mapfile -t dirs < <(run_dirs "$name" "${r#*:}")
   for dir in "${dirs[@]}"; do
-    label=$name; [ "$dir" = "$root/$name" ] || label=${name}_$(basename "$dir")
+    label=$(label "$dir")
     # The last EVAL_LAST checkpoints this call wrote, scored in one environment; each keeps its documents under
     # eval/iter<N>, where `myodex study` finds every one. A deterministic policy can lose what its samples still
     # do between two checkpoints (docs/training.md), so the call's best is kept beside the latest.
@@ -74,8 +77,7 @@ for r in "${runs[@]}"; do
   name=${r%%:*}
   mapfile -t dirs < <(run_dirs "$name" "${r#*:}")
   for dir in "${dirs[@]}"; do
-    label=$name; dest=$res/runs/$name
-    [ "$dir" = "$root/$name" ] || { label=${name}_$(basename "$dir"); dest=$dest/$(basename "$dir"); }
+    label=$(label "$dir"); dest=$res/runs/$(relative "$dir")
     grep -E "^\S.*samples|^  mean" "$res/eval_$label.log" 2>/dev/null | tee -a "$res/log.txt"
     mkdir -p "$dest"
     cp -r "$dir"/{metrics.jsonl,config.json,versions.json,finetune.json,latest.pt,eval} "$dest/" 2>/dev/null
