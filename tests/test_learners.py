@@ -301,6 +301,34 @@ def test_learners_with_a_prior_start_from_the_given_noise(runs, alone):
   assert recorded["noise_std"] == 0.05
 
 
+@pytest.mark.slow
+def test_a_learner_from_a_student_takes_its_actor_and_a_fresh_critic(runs, alone, tmp_path, monkeypatch):
+  """A distilled student has no critic (train/distill.py writes the actor alone): its learner starts from the
+  student's actor, and its critic is the one its seed initialises, the same as the scratch learner's of its task."""
+  data = runner_lib.load_checkpoint(alone.run_dirs["expert_airplane-fly1"] / "latest.pt")
+  student = {"actor_state_dict": data["actor_state_dict"], "iter": data["iter"], "infos": {**data["infos"], "kind": "student"}}
+  path = runner_lib.atomic_save(student, tmp_path / "student.pt")
+  started = {}
+  load_start = learners_lib._load_start
+
+  def recording_load_start(alg, env, learners, *args):
+    progress = load_start(alg, env, learners, *args)
+    started["index"] = {learner.name: i for i, learner in enumerate(learners)}
+    started["actor"] = {k: t.clone() for k, t in {**alg.actor.params, **alg.actor.buffers}.items()}
+    started["critic"] = {k: t.clone() for k, t in {**alg.critic.params, **alg.critic.buffers}.items()}
+    return progress
+
+  monkeypatch.setattr(learners_lib, "_load_start", recording_load_start)
+  cfg = _cfg(runs, "student", ("airplane-fly1", f"airplane-fly1={path}"))
+  learners_lib.train_learners(dataclasses.replace(cfg, runner=dataclasses.replace(cfg.runner, max_iterations=1)))
+  tuned, scratch = started["index"]["finetune_airplane-fly1"], started["index"]["expert_airplane-fly1"]
+  for key, tensor in student["actor_state_dict"].items():
+    assert torch.equal(started["actor"][key][tuned], tensor), f"actor.{key}"
+  assert not torch.equal(started["actor"]["mlp.0.weight"][scratch], started["actor"]["mlp.0.weight"][tuned])
+  for key, tensor in started["critic"].items():
+    assert torch.equal(tensor[tuned], tensor[scratch]), f"critic.{key}"
+
+
 def test_learners_refuse_a_bad_noise_std_before_writing(tmp_path):
   cfg = dataclasses.replace(_cfg(tmp_path, "g", ("cup-drink1",)), noise_std=-0.1)
   with pytest.raises(MyoDexError, match=r"noise_std -0.1 is not a standard deviation"):

@@ -207,6 +207,39 @@ def test_finetune_starts_from_prior(prior, runs, monkeypatch, noise_std):
   assert runner_lib.load_checkpoint(result.checkpoint)["infos"]["kind"] == "finetune"
 
 
+def test_finetune_from_a_student_takes_its_actor_and_a_fresh_critic(expert, runs, tmp_path, monkeypatch):
+  """A distilled student has no critic: the fine-tune loads its actor and leaves the critic as the run's seed
+  initialised it."""
+  distill_args = ["--experts", str(expert.checkpoint), "--pairs-per-expert", "256", "--num-envs", "8", "--epochs", "1"]
+  student, _ = script("distill").main(distill_args + ["--batch-size", "64", "--out", str(tmp_path / "student")])
+  loaded = {}
+  load_prior = finetune_lib.load_prior
+
+  def recording_load_prior(path, std):
+    apply = load_prior(path, std)
+
+    def record(runner, env):
+      loaded["fresh critic"] = {k: v.clone() for k, v in runner.alg.critic.state_dict().items()}
+      apply(runner, env)
+      loaded["actor"] = {k: v.clone() for k, v in runner.alg.actor.state_dict().items()}
+      loaded["critic"] = {k: v.clone() for k, v in runner.alg.critic.state_dict().items()}
+
+    return record
+
+  monkeypatch.setattr(finetune_lib, "load_prior", recording_load_prior)
+  args = tiny_args(runs, "finetune_student", tasks=("cup-drink1",), iterations=1) + ["--prior", str(student)]
+  result, summary = script("finetune").main(args)
+  expected = runner_lib.load_checkpoint(student)["actor_state_dict"]
+  assert set(loaded["actor"]) == set(expected)
+  for key, tensor in expected.items():
+    assert torch.equal(loaded["actor"][key], tensor), f"actor.{key}"
+  for key, tensor in loaded["fresh critic"].items():
+    assert torch.equal(loaded["critic"][key], tensor), f"critic.{key}"
+  # The student's actor is no fresh one: its normaliser has counted the distilled pairs.
+  assert int(expected["obs_normalizer.count"]) == 256
+  assert summary["prior"] == str(student) and summary["final"]["iteration"] == 1
+
+
 def test_solve_summary_finds_first_solved_iteration():
   records = [{"iteration": i, "samples": 10 * i, "mean_success": s} for i, s in enumerate([None, 0.5, 0.85, 0.7, 0.9], 1)]
   summary = finetune_lib.solve_summary(records, (25, 1000), 0.8)

@@ -358,9 +358,11 @@ class BatchedPPO:
       "optimizer_state_dict": self.optimizer.state_dict(k),
     }
 
-  def load(self, k: int, data: dict, optimizer: bool) -> None:
-    """Learner k from a checkpoint: its actor and critic (with normalisers), and with `optimizer` Adam's state."""
+  def load(self, k: int, data: dict, optimizer: bool, critic: bool = True) -> None:
+    """Learner k from a checkpoint: its actor, with `critic` its critic (both with normalisers), and with
+    `optimizer` Adam's state."""
     self.actor.load_state_dict(k, data["actor_state_dict"])
-    self.critic.load_state_dict(k, data["critic_state_dict"])
+    if critic:
+      self.critic.load_state_dict(k, data["critic_state_dict"])
     if optimizer:
       self.optimizer.load_state_dict(k, data["optimizer_state_dict"])

@@ -1,7 +1,8 @@
 """Fine-tuning a prior on one held-out task (the paper's Table 1 and 2 protocol).
 
 The new run starts from the prior's actor and critic weights, observation normalisers included (the
-optimizer starts fresh), and trains PPO as configured. At the end `finetune.json` in the run directory holds:
+optimizer starts fresh), and trains PPO as configured. A distilled student (`train/distill.py`) has no critic:
+its fine-tune starts from its actor and a fresh critic, as a run from scratch initialises it. At the end `finetune.json` in the run directory holds:
 
   {"prior": "runs/prior/latest.pt", "task": "apple-lift",
    "solved_at": {"iteration": 12, "samples": 12288} or null,   first iteration with mean success >= solve_success
@@ -70,19 +71,24 @@ def check_noise_std(noise_std: float) -> None:
 
 def load_prior(path: str | Path, noise_std: float = 0.0) -> Prior:
   """A `prior` hook for `train` that copies the checkpoint's actor and critic (with normalisers) into the runner,
-  and then, where `noise_std` > 0, sets the actor's action noise to that standard deviation."""
+  the actor alone for a student, and then, where `noise_std` > 0, sets the actor's action noise to that standard
+  deviation."""
   check_noise_std(noise_std)
   data = load_checkpoint(path)
 
   def apply(runner: OnPolicyRunner, env: MyoDexEnv) -> None:
     check_sizes(data["infos"], env.obs_dims, f"prior {path}", env.num_actions)
-    if "critic_state_dict" not in data:
-      raise MyoDexError(f"prior {path} has no critic (a distilled student?); fine-tune from a PPO checkpoint")
-    runner.alg.load(data, {"actor": True, "critic": True}, strict=True)
+    runner.alg.load(data, {"actor": True, "critic": has_critic(data)}, strict=True)
     if noise_std > 0.0:
       set_noise_std(runner.alg.actor, noise_std)
 
   return apply
+
+
+def has_critic(data: dict) -> bool:
+  """Whether a checkpoint holds a critic to start from: a PPO run's does, a distilled student's (`kind`
+  `student`) does not, and its fine-tune learns the values of its returns with a fresh one."""
+  return "critic_state_dict" in data
 
 
 def set_noise_std(actor: torch.nn.Module, std: float) -> None:

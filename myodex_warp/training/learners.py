@@ -45,7 +45,7 @@ from myodex_warp.tasks import registry
 from myodex_warp.training import config as cfg_lib
 from myodex_warp.training.batched_ppo import BatchedPPO, StackedModel, template_models
 from myodex_warp.training.config import TrainCfg
-from myodex_warp.training.finetune import FinetuneCfg, _paper_budgets, check_noise_std, solve_summary
+from myodex_warp.training.finetune import FinetuneCfg, _paper_budgets, check_noise_std, has_critic, solve_summary
 from myodex_warp.training.runner import (
   LATEST,
   METRICS,
@@ -266,9 +266,7 @@ def _load_start(
       if learner.prior:
         data = priors[learner.prior]
         check_sizes(data["infos"], env.obs_dims, f"prior {learner.prior}", env.num_actions)
-        if "critic_state_dict" not in data:
-          raise MyoDexError(f"prior {learner.prior} has no critic (a distilled student?); fine-tune from a PPO checkpoint")
-        alg.load(i, data, optimizer=False)
+        alg.load(i, data, optimizer=False, critic=has_critic(data))
         if noise_std > 0.0:
           with torch.no_grad():
             alg.actor.params["distribution.log_std_param"][i].fill_(math.log(noise_std))
