@@ -9,6 +9,7 @@ import math
 import subprocess
 import sys
 import warnings
+from pathlib import Path
 
 import pytest
 import torch
@@ -207,11 +208,17 @@ def test_finetune_starts_from_prior(prior, runs, monkeypatch, noise_std):
   assert runner_lib.load_checkpoint(result.checkpoint)["infos"]["kind"] == "finetune"
 
 
-def test_finetune_from_a_student_takes_its_actor_and_a_fresh_critic(expert, runs, tmp_path, monkeypatch):
+@pytest.fixture(scope="module")
+def student(expert, tmp_path_factory) -> Path:
+  """A student distilled from the cup-drink1 expert on 256 pairs."""
+  out = tmp_path_factory.mktemp("student")
+  args = ["--experts", str(expert.checkpoint), "--pairs-per-expert", "256", "--num-envs", "8", "--epochs", "1", "--batch-size", "64"]
+  return script("distill").main(args + ["--out", str(out)])[0]
+
+
+def test_finetune_from_a_student_takes_its_actor_and_a_fresh_critic(student, runs, monkeypatch):
   """A distilled student has no critic: the fine-tune loads its actor and leaves the critic as the run's seed
   initialised it."""
-  distill_args = ["--experts", str(expert.checkpoint), "--pairs-per-expert", "256", "--num-envs", "8", "--epochs", "1"]
-  student, _ = script("distill").main(distill_args + ["--batch-size", "64", "--out", str(tmp_path / "student")])
   loaded = {}
   load_prior = finetune_lib.load_prior
 
@@ -238,6 +245,32 @@ def test_finetune_from_a_student_takes_its_actor_and_a_fresh_critic(expert, runs
   # The student's actor is no fresh one: its normaliser has counted the distilled pairs.
   assert int(expected["obs_normalizer.count"]) == 256
   assert summary["prior"] == str(student) and summary["final"]["iteration"] == 1
+
+
+def test_critic_warmup_keeps_the_students_actor_for_its_iterations(student, runs):
+  """With --critic-warmup 1 the first update trains the critic alone: model_1's actor has the student's weights
+  and noise (its normaliser has counted the rollout), and the second update moves them."""
+  args = tiny_args(runs, "finetune_warmup", tasks=("cup-drink1",), iterations=2, save_interval=1)
+  result, _ = script("finetune").main(args + ["--prior", str(student), "--critic-warmup", "1"])
+  start = runner_lib.load_checkpoint(student)["actor_state_dict"]
+  first, second = (runner_lib.load_checkpoint(result.run_dir / f"model_{i}.pt") for i in (1, 2))
+  weights = [k for k in start if not k.startswith("obs_normalizer")]
+  assert "distribution.log_std_param" in weights
+  for key in weights:
+    assert torch.equal(first["actor_state_dict"][key], start[key]), key
+  assert not torch.equal(second["actor_state_dict"]["mlp.0.weight"], start["mlp.0.weight"])
+  assert int(first["actor_state_dict"]["obs_normalizer.count"]) == 256 + SAMPLES
+  # Adam stepped the critic's parameters alone, which follow the actor's in the optimizer's list.
+  critic = [k for k in first["critic_state_dict"] if not k.startswith("obs_normalizer")]
+  assert set(first["optimizer_state_dict"]["state"]) == set(range(len(weights), len(weights) + len(critic)))
+  assert set(second["optimizer_state_dict"]["state"]) == set(range(len(weights) + len(critic)))
+
+
+def test_finetune_refuses_a_negative_critic_warmup(student, runs):
+  args = tiny_args(runs, "finetune_bad_warmup", tasks=("cup-drink1",)) + ["--prior", str(student), "--critic-warmup", "-1"]
+  with pytest.raises(MyoDexError, match=r"critic_warmup is -1; give a number of iterations >= 0"):
+    script("finetune").main(args)
+  assert not (runs / "finetune_bad_warmup").exists()
 
 
 def test_solve_summary_finds_first_solved_iteration():

@@ -55,7 +55,8 @@ import platform
 import subprocess
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -526,12 +527,33 @@ def _most_over(processes: Processes, counts: dict) -> dict:
   return counts
 
 
-def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None = None) -> RunResult:
+@contextmanager
+def critic_only(alg) -> Iterator[None]:
+  """The block's PPO updates of `alg` train the critic alone.
+
+  The actor's parameters take no gradient, so Adam leaves them and their moments as they are; the learning
+  rate stays where it is, since the adaptive schedule would read the drift of the actor's observation
+  normaliser during the rollout as a small KL and raise the rate for nothing.
+  """
+  params, schedule = list(alg.actor.parameters()), alg.schedule
+  for param in params:
+    param.requires_grad_(False)
+  alg.schedule = "fixed"
+  try:
+    yield
+  finally:
+    for param in params:
+      param.requires_grad_(True)
+    alg.schedule = schedule
+
+
+def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None = None, critic_warmup: int = 0) -> RunResult:
   """Runs (or resumes) PPO as configured; returns the run directory, the final checkpoint and the counters.
 
   `prior(runner, env)` is called on a fresh run before the first iteration (fine-tuning loads weights there).
   `on_update(runner, progress)` is called in every process after each iteration's update; the tests check with
-  it that the processes of a torchrun hold the same weights.
+  it that the processes of a torchrun hold the same weights. The updates of the run's first `critic_warmup`
+  iterations train the critic alone (`critic_only`); a resumed run counts them from its iteration 0.
   """
   processes = Processes.from_env()
   cfg = cfg_lib.resolved(cfg)
@@ -588,7 +610,8 @@ def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None 
     if nan_seen:
       raise MyoDexError(f"the environment returned NaN observations or rewards in iteration {progress.iteration + 1}")
     collect_s = time.time() - start
-    with update_precision(alg, cfg.ppo.update_precision):
+    warming = critic_only(alg) if progress.iteration < critic_warmup else nullcontext()
+    with update_precision(alg, cfg.ppo.update_precision), warming:
       losses = alg.update()
     # Once per iteration, as it synchronises with the device; the backends warn about buffers that overflowed.
     report = env.physics.overflow()
