@@ -23,7 +23,7 @@ from myodex_warp.sim.physics import MujocoPhysics, Overflow, PhysicsCfg
 from myodex_warp.training import finetune as finetune_lib
 from myodex_warp.training import precision as precision_lib
 from myodex_warp.training import runner as runner_lib
-from myodex_warp.training.config import TrainCfg, check, cpu_preset, gpu_preset, paper_preset, parse_cli, samples_per_iteration
+from myodex_warp.training.config import RunnerCfg, TrainCfg, check, cpu_preset, gpu_preset, paper_preset, parse_cli, samples_per_iteration
 from myodex_warp.training.distill import DistillCfg, distill
 from myodex_warp.training.evaluate import evaluate, run_episodes
 from tiny_runs import ROOT, SAMPLES, TASKS, script, tiny_args
@@ -248,10 +248,10 @@ def test_finetune_from_a_student_takes_its_actor_and_a_fresh_critic(student, run
 
 
 def test_critic_warmup_keeps_the_students_actor_for_its_iterations(student, runs):
-  """With --critic-warmup 1 the first update trains the critic alone: model_1's actor has the student's weights
+  """With --ppo.critic-warmup 1 the first update trains the critic alone: model_1's actor has the student's weights
   and noise (its normaliser has counted the rollout), and the second update moves them."""
   args = tiny_args(runs, "finetune_warmup", tasks=("cup-drink1",), iterations=2, save_interval=1)
-  result, _ = script("finetune").main(args + ["--prior", str(student), "--critic-warmup", "1"])
+  result, _ = script("finetune").main(args + ["--prior", str(student), "--ppo.critic-warmup", "1"])
   start = runner_lib.load_checkpoint(student)["actor_state_dict"]
   first, second = (runner_lib.load_checkpoint(result.run_dir / f"model_{i}.pt") for i in (1, 2))
   weights = [k for k in start if not k.startswith("obs_normalizer")]
@@ -266,9 +266,23 @@ def test_critic_warmup_keeps_the_students_actor_for_its_iterations(student, runs
   assert set(second["optimizer_state_dict"]["state"]) == set(range(len(weights) + len(critic)))
 
 
+def test_a_frozen_actor_normalizer_stays_the_students(student, runs):
+  """--ppo.freeze-actor-normalizer keeps the actor's normaliser as the student's, also when the run resumes; the
+  critic's counts every sample."""
+  args = tiny_args(runs, "finetune_frozen", tasks=("cup-drink1",), iterations=1) + ["--prior", str(student), "--ppo.freeze-actor-normalizer"]
+  result, _ = script("finetune").main(args)
+  resumed = runner_lib.train(TrainCfg(resume=str(result.run_dir), runner=RunnerCfg(max_iterations=2)))
+  start = runner_lib.load_checkpoint(student)["actor_state_dict"]
+  for path in (result.run_dir / "model_1.pt", resumed.checkpoint):
+    data = runner_lib.load_checkpoint(path)
+    for key in ("obs_normalizer._mean", "obs_normalizer._std", "obs_normalizer.count"):
+      assert torch.equal(data["actor_state_dict"][key], start[key]), f"{path.name}: {key}"
+  assert int(data["critic_state_dict"]["obs_normalizer.count"]) == 2 * SAMPLES
+
+
 def test_finetune_refuses_a_negative_critic_warmup(student, runs):
-  args = tiny_args(runs, "finetune_bad_warmup", tasks=("cup-drink1",)) + ["--prior", str(student), "--critic-warmup", "-1"]
-  with pytest.raises(MyoDexError, match=r"critic_warmup is -1; give a number of iterations >= 0"):
+  args = tiny_args(runs, "finetune_bad_warmup", tasks=("cup-drink1",)) + ["--prior", str(student), "--ppo.critic-warmup", "-1"]
+  with pytest.raises(MyoDexError, match=r"ppo.critic_warmup is -1; give a number of iterations >= 0"):
     script("finetune").main(args)
   assert not (runs / "finetune_bad_warmup").exists()
 

@@ -50,6 +50,14 @@ class PpoCfg:
   activation: str = "elu"
   obs_normalization: bool = True
   """Empirical normalisation of the actor's and the critic's observations."""
+  critic_warmup: int = 0
+  """Iterations at the run's start whose updates train the critic alone, the actor as the run starts it. A
+  distilled student's critic starts fresh, and PPO on a fresh critic's advantages undoes what the student
+  learned; these iterations let the critic learn the student's values first (docs/training.md)."""
+  freeze_actor_normalizer: bool = False
+  """Keep the actor's observation normaliser as the run starts it (a prior's), the critic's still updated. A
+  multi-task policy's normaliser holds the statistics of all its tasks; refitting it to one task's observations
+  moves the inputs its weights were trained on (docs/training.md)."""
   update_precision: str = "fp32"
   """Arithmetic of the PPO update: `fp32`; `tf32` (TensorFloat-32 matmuls on CUDA, during the update only, so
   the environment's torch terms keep full float32); `bf16` (rsl-rl's mixed precision: bfloat16 autocast of the
@@ -123,6 +131,8 @@ def check(cfg: TrainCfg) -> None:
   for name, value in positive.items():
     if value < 1:
       raise MyoDexError(f"{name} is {value}; it must be a positive integer")
+  if cfg.ppo.critic_warmup < 0:
+    raise MyoDexError(f"ppo.critic_warmup is {cfg.ppo.critic_warmup}; give a number of iterations >= 0 (0: none)")
   if cfg.runner.max_samples <= 0 and cfg.runner.max_iterations < 1:
     raise MyoDexError(f"runner.max_iterations is {cfg.runner.max_iterations}; give a positive number or runner.max_samples")
   if samples_per_iteration(cfg) < cfg.ppo.num_mini_batches:

@@ -61,10 +61,6 @@ class FinetuneCfg(TrainCfg):
   noise_std: float = 0.0
   """The action noise's standard deviation (every action) the fine-tune starts from; 0 keeps the prior's. A prior
   whose deterministic policy has parted from its sampled one (docs/training.md) explores with less noise."""
-  critic_warmup: int = 0
-  """Iterations at the start whose updates train the critic alone, the actor as the prior left it. A distilled
-  student's critic starts fresh, and PPO on a fresh critic's advantages undoes what the student learned
-  (docs/training.md); these iterations let the critic learn the student's values first."""
 
 
 def check_noise_std(noise_std: float) -> None:
@@ -126,9 +122,7 @@ def finetune(cfg: FinetuneCfg) -> tuple[RunResult, dict]:
   tasks = registry.resolve(cfg.env.tasks)
   if len(tasks) != 1:
     raise MyoDexError(f"fine-tuning takes one task; env.tasks {list(cfg.env.tasks)} names {len(tasks)}")
-  if cfg.critic_warmup < 0:
-    raise MyoDexError(f"critic_warmup is {cfg.critic_warmup}; give a number of iterations >= 0 (0: none)")
-  result = train(cfg, prior=load_prior(cfg.prior, cfg.noise_std) if cfg.prior else None, critic_warmup=cfg.critic_warmup)
+  result = train(cfg, prior=load_prior(cfg.prior, cfg.noise_std) if cfg.prior else None)
   if not result.processes.main:
     # Under torchrun process 0 alone writes the run directory, this summary included.
     return result, {}

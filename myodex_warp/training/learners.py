@@ -290,6 +290,8 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
   """Trains (or resumes) every learner of `cfg` for the configured budget; see the module docstring."""
   if cfg.ppo.update_precision != "fp32":
     raise unknown_value("update precision of the learners", cfg.ppo.update_precision, ("fp32",))
+  if cfg.ppo.critic_warmup or cfg.ppo.freeze_actor_normalizer:
+    raise MyoDexError("the learners take neither ppo.critic_warmup nor ppo.freeze_actor_normalizer yet; train such a run with train/finetune.py")
   resume = bool(cfg.resume)
   if resume:
     cfg, group_dir = _resumed_group_cfg(cfg)

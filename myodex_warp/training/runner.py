@@ -547,12 +547,12 @@ def critic_only(alg) -> Iterator[None]:
     alg.schedule = schedule
 
 
-def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None = None, critic_warmup: int = 0) -> RunResult:
+def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None = None) -> RunResult:
   """Runs (or resumes) PPO as configured; returns the run directory, the final checkpoint and the counters.
 
   `prior(runner, env)` is called on a fresh run before the first iteration (fine-tuning loads weights there).
   `on_update(runner, progress)` is called in every process after each iteration's update; the tests check with
-  it that the processes of a torchrun hold the same weights. The updates of the run's first `critic_warmup`
+  it that the processes of a torchrun hold the same weights. The updates of the run's first `ppo.critic_warmup`
   iterations train the critic alone (`critic_only`); a resumed run counts them from its iteration 0.
   """
   processes = Processes.from_env()
@@ -581,6 +581,9 @@ def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None 
   elif prior is not None:
     prior(runner, env)
   alg = runner.alg
+  if cfg.ppo.freeze_actor_normalizer:
+    # rsl-rl's normaliser stops learning once it has counted `until` samples; from here it has.
+    alg.actor.obs_normalizer.until = int(alg.actor.obs_normalizer.count)
   if processes.several:
     # As rsl-rl's learn() does: every process starts from process 0's weights and normalisers, which a resume
     # or a prior loaded alike in all of them, and a fresh run initialised under process 0's seed.
@@ -610,7 +613,7 @@ def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None 
     if nan_seen:
       raise MyoDexError(f"the environment returned NaN observations or rewards in iteration {progress.iteration + 1}")
     collect_s = time.time() - start
-    warming = critic_only(alg) if progress.iteration < critic_warmup else nullcontext()
+    warming = critic_only(alg) if progress.iteration < cfg.ppo.critic_warmup else nullcontext()
     with update_precision(alg, cfg.ppo.update_precision), warming:
       losses = alg.update()
     # Once per iteration, as it synchronises with the device; the backends warn about buffers that overflowed.
