@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 from myodex_warp.analysis.report import load_eval
 from myodex_warp.envs.config import EnvCfg
@@ -20,12 +21,13 @@ from myodex_warp.envs.myodex_env import NU, MyoDexEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.mdp.terminations import TerminationCfg
 from myodex_warp.sim.physics import MujocoPhysics, Overflow, PhysicsCfg
+from myodex_warp.training import distill as distill_lib
 from myodex_warp.training import finetune as finetune_lib
 from myodex_warp.training import precision as precision_lib
 from myodex_warp.training import runner as runner_lib
 from myodex_warp.training.config import RunnerCfg, TrainCfg, check, cpu_preset, gpu_preset, paper_preset, parse_cli, samples_per_iteration
 from myodex_warp.training.distill import DistillCfg, distill
-from myodex_warp.training.evaluate import evaluate, run_episodes
+from myodex_warp.training.evaluate import evaluate, load_policy, run_episodes
 from tiny_runs import ROOT, SAMPLES, TASKS, script, tiny_args
 
 METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "processes", "collect_s", "update_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "mean_length", "mean_lifted", "overflowed", "buffers", "tasks"}
@@ -320,6 +322,28 @@ def test_distillation_lowers_imitation_loss(expert, tmp_path):
   docs = evaluate(path, episodes=1, out_dir=tmp_path / "eval")
   assert load_eval(tmp_path / "eval" / "student_noise0mm.json")["kind"] == "student"
   assert docs[0.0]["samples"] == 512
+
+
+def test_noisy_rollouts_label_their_states_with_the_experts_mean_actions(expert):
+  """--noise-std steps the expert's rollout with noise; the pairs are the states it reaches and the expert's mean
+  action in each of them. Its first states are the reset's, its later ones those the noiseless rollout misses."""
+  torch.manual_seed(0)
+  clean_obs, _, _ = distill_lib.collect(expert.checkpoint, 64, 8, "cpu")
+  noisy_obs, labels, _ = distill_lib.collect(expert.checkpoint, 64, 8, "cpu", noise_std=0.1)
+  assert torch.equal(noisy_obs[:8], clean_obs[:8])
+  assert (noisy_obs[8:] - clean_obs[8:]).abs().max() > 1e-3
+  data = runner_lib.load_checkpoint(expert.checkpoint)
+  env = MyoDexEnv(runner_lib.env_cfg_from_infos(data["infos"], num_envs=8, device="cpu"))
+  actor = load_policy(data, env, str(expert.checkpoint))
+  with torch.inference_mode():
+    mean = actor(TensorDict({"policy": noisy_obs}, batch_size=[len(noisy_obs)]))
+  torch.testing.assert_close(labels, mean, rtol=0, atol=1e-6)
+
+
+def test_distill_refuses_a_bad_noise_std(expert, tmp_path):
+  with pytest.raises(MyoDexError, match=r"noise_std -0.1 is not a standard deviation; give one >= 0"):
+    script("distill").main(["--experts", str(expert.checkpoint), "--noise-std", "-0.1", "--out", str(tmp_path / "s")])
+  assert not (tmp_path / "s").exists()
 
 
 def test_distill_needs_experts(tmp_path):

@@ -1,7 +1,8 @@
 """Behaviour-cloning student (the paper's baseline, SPEC §5): imitate single-task experts with one network.
 
-Each expert checkpoint is rolled out deterministically (its actor's mean) on the tasks it was trained on,
-collecting `pairs_per_expert` (policy observation, action) pairs. A fresh actor (MLP `hidden_dims`, the
+Each expert checkpoint is rolled out on the tasks it was trained on, collecting `pairs_per_expert` (policy
+observation, action) pairs; the action is the expert's mean, the rollout steps with it or, with `noise_std`, with
+Gaussian noise added to it, so that the student sees the states its own noise leads to (DART's noise injection). A fresh actor (MLP `hidden_dims`, the
 experts' observation normalisation fitted on the collected set) is trained with Adadelta on the mean squared
 error to the experts' actions. The student is saved as `<out>/student.pt` in the format of the PPO
 checkpoints' actor (kind `student`, no critic), so `evaluate` loads it; `<out>/distill.json` records the
@@ -40,13 +41,18 @@ class DistillCfg:
   batch_size: int = 256
   learning_rate: float = 0.25
   hidden_dims: tuple[int, ...] = (256, 128)
+  noise_std: float = 0.0
+  """Standard deviation of the noise added to the experts' actions in their rollouts (the labels stay their mean
+  actions). A student cloned from noiseless rollouts fails under the action noise of its fine-tune
+  (docs/training.md); 0 rolls out deterministically."""
   device: str = "cpu"
   out: str = "runs/student"
   seed: int = 0
 
 
-def collect(checkpoint: str | Path, pairs: int, num_envs: int, device: str) -> tuple[torch.Tensor, torch.Tensor, dict]:
-  """Rolls out an expert deterministically: its policy observations (pairs, dim), actions (pairs, 45), infos."""
+def collect(checkpoint: str | Path, pairs: int, num_envs: int, device: str, noise_std: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, dict]:
+  """Rolls out an expert, stepping with its mean action plus Gaussian noise of `noise_std` (torch's global
+  generator): its policy observations (pairs, dim), mean actions (pairs, 45), infos."""
   data = load_checkpoint(checkpoint)
   env = MyoDexEnv(env_cfg_from_infos(data["infos"], num_envs=num_envs, device=device))
   actor = load_policy(data, env, str(checkpoint))
@@ -58,6 +64,8 @@ def collect(checkpoint: str | Path, pairs: int, num_envs: int, device: str) -> t
       action = actor(obs)
       observations.append(obs["policy"].clone())
       actions.append(action.clone())
+      if noise_std > 0.0:
+        action = action + noise_std * torch.randn_like(action)
       obs, _, _, _ = vec.step(action)
   return torch.cat(observations)[:pairs], torch.cat(actions)[:pairs], data["infos"]
 
@@ -80,8 +88,10 @@ def distill(cfg: DistillCfg) -> tuple[Path, list[float]]:
     raise MyoDexError(
       f"pairs_per_expert {cfg.pairs_per_expert}, batch_size {cfg.batch_size} and epochs {cfg.epochs} must be positive"
     )
+  if not (cfg.noise_std >= 0.0 and math.isfinite(cfg.noise_std)):
+    raise MyoDexError(f"noise_std {cfg.noise_std} is not a standard deviation; give one >= 0 (0: deterministic rollouts)")
   torch.manual_seed(cfg.seed)
-  sets = [collect(path, cfg.pairs_per_expert, cfg.num_envs, cfg.device) for path in cfg.experts]
+  sets = [collect(path, cfg.pairs_per_expert, cfg.num_envs, cfg.device, cfg.noise_std) for path in cfg.experts]
   dims = {int(o.shape[-1]) for o, _, _ in sets}
   if len(dims) != 1:
     raise MyoDexError(f"the experts' policy observations have sizes {sorted(dims)}; distil experts with one observation layout")
