@@ -1,10 +1,10 @@
 """Behaviour-cloning student (the paper's baseline, SPEC §5): imitate single-task experts with one network.
 
 Each expert checkpoint is rolled out on the tasks it was trained on, collecting `pairs_per_expert` (policy
-observation, action) pairs; the action is the expert's mean, the rollout steps with it or, with `noise_std`, with
-Gaussian noise added to it, so that the student sees the states its own noise leads to (DART's noise injection). A fresh actor (MLP `hidden_dims`, the
-experts' observation normalisation fitted on the collected set) is trained with Adadelta on the mean squared
-error to the experts' actions. The student is saved as `<out>/student.pt` in the format of the PPO
+observation, action) pairs; the action is the expert's mean, and the rollout steps with it or, with `noise_std`,
+with Gaussian noise added to it, so that the student sees the states its own noise leads to (DART's noise
+injection). A fresh actor (MLP `hidden_dims`, the experts' observation normalisation fitted on the collected
+set) is trained with Adadelta on the mean squared error to the experts' actions. The student is saved as `<out>/student.pt` in the format of the PPO
 checkpoints' actor (kind `student`, no critic), so `evaluate` loads it; `<out>/distill.json` records the
 imitation loss before training and after every epoch.
 """

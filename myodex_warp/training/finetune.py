@@ -2,7 +2,8 @@
 
 The new run starts from the prior's actor and critic weights, observation normalisers included (the
 optimizer starts fresh), and trains PPO as configured. A distilled student (`train/distill.py`) has no critic:
-its fine-tune starts from its actor and a fresh critic, as a run from scratch initialises it. At the end `finetune.json` in the run directory holds:
+its fine-tune starts from its actor and a fresh critic, as a run from scratch initialises it
+(`--ppo.critic-warmup`, `--ppo.freeze-actor-normalizer`). At the end `finetune.json` in the run directory holds:
 
   {"prior": "runs/prior/latest.pt", "task": "apple-lift",
    "solved_at": {"iteration": 12, "samples": 12288} or null,   first iteration with mean success >= solve_success
