@@ -25,6 +25,7 @@ from myodex_warp.envs.rsl_rl import RslRlVecEnv
 from myodex_warp.errors import MyoDexError
 from myodex_warp.files import atomic_write_text
 from myodex_warp.training.evaluate import load_policy
+from myodex_warp.training.finetune import check_noise_std
 from myodex_warp.training.runner import atomic_save, build_actor, env_cfg_from_infos, load_checkpoint
 
 
@@ -88,8 +89,7 @@ def distill(cfg: DistillCfg) -> tuple[Path, list[float]]:
     raise MyoDexError(
       f"pairs_per_expert {cfg.pairs_per_expert}, batch_size {cfg.batch_size} and epochs {cfg.epochs} must be positive"
     )
-  if not (cfg.noise_std >= 0.0 and math.isfinite(cfg.noise_std)):
-    raise MyoDexError(f"noise_std {cfg.noise_std} is not a standard deviation; give one >= 0 (0: deterministic rollouts)")
+  check_noise_std(cfg.noise_std, zero="0 rolls out deterministically")
   torch.manual_seed(cfg.seed)
   sets = [collect(path, cfg.pairs_per_expert, cfg.num_envs, cfg.device, cfg.noise_std) for path in cfg.experts]
   dims = {int(o.shape[-1]) for o, _, _ in sets}

@@ -64,10 +64,10 @@ class FinetuneCfg(TrainCfg):
   whose deterministic policy has parted from its sampled one (docs/training.md) explores with less noise."""
 
 
-def check_noise_std(noise_std: float) -> None:
-  """MyoDexError unless `noise_std` is a standard deviation (> 0) or 0, which keeps the prior's."""
+def check_noise_std(noise_std: float, zero: str = "0 keeps the prior's") -> None:
+  """MyoDexError unless `noise_std` is a standard deviation (> 0) or 0, whose meaning `zero` tells."""
   if not (noise_std >= 0.0 and math.isfinite(noise_std)):
-    raise MyoDexError(f"noise_std {noise_std} is not a standard deviation; give one > 0, or 0 to keep the prior's")
+    raise MyoDexError(f"noise_std {noise_std} is not a standard deviation; give one >= 0 ({zero})")
 
 
 def load_prior(path: str | Path, noise_std: float = 0.0) -> Prior:
