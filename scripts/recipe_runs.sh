@@ -13,10 +13,12 @@
 # STOP_AT  training stops this many seconds after the script started (default 420), leaving time to evaluate;
 #        a checkpoint is written every SAVE_INTERVAL iterations (default 5), so a stop loses at most that much.
 # EVAL_LAST  how many of the checkpoints this call wrote are scored, the last ones (default 6); the best of the
-#        run's scored checkpoints travels back beside latest.pt.
+#        run's scored checkpoints travels back beside latest.pt, unless KEEP_BEST=0 (a group of many learners,
+#        whose checkpoints would pass what a call brings back).
 # RUN_ROOT keeps the run directories on the machine for a later call to resume (default runs/recipes).
 # Every run's metrics.jsonl, config.json, versions.json, eval documents, latest.pt and best checkpoint land in
-# OUT/results.tgz; `myodex study --runs DIR...` makes the study's table and curves from them.
+# OUT/results.tgz.part.*, pieces of 15 MB (a call brings back files of 16 MiB at most):
+# `cat results.tgz.part.* | tar xzf -`, then `myodex study --runs DIR...` makes the study's table and curves.
 set -uo pipefail
 out=${1:?usage: recipe_runs.sh OUT}
 res=$out/results
@@ -81,11 +83,12 @@ for r in "${runs[@]}"; do
     grep -E "^\S.*samples|^  mean" "$res/eval_$label.log" 2>/dev/null | tee -a "$res/log.txt"
     mkdir -p "$dest"
     cp -r "$dir"/{metrics.jsonl,config.json,versions.json,finetune.json,latest.pt,eval} "$dest/" 2>/dev/null
-    best=$(python -c "import sys; from myodex_warp.analysis.study import load_run; print(load_run(sys.argv[1]).best_eval['checkpoint'])" "$dir") \
+    [ "${KEEP_BEST:-1}" = 1 ] && best=$(python -c "import sys; from myodex_warp.analysis.study import load_run; print(load_run(sys.argv[1]).best_eval['checkpoint'])" "$dir") \
       && cp "$best" "$dest/" && log "$label: best $best"
   done
   # A group's own config and versions, beside its learners'.
   [ "$(script "${r#*:}")" = train/learners.py ] && cp "$root/$name"/{config.json,versions.json} "$res/runs/$name/" 2>/dev/null
 done
 log "done"
-tar czf "$out/results.tgz" -C "$res" .
+# The pieces and the log alone are left under OUT, so that the few files a call brings back are these.
+tar czf - -C "$res" . | split -b 15m - "$out/results.tgz.part." && cp "$res/log.txt" "$out/" && rm -rf "$res"
