@@ -70,8 +70,10 @@ for r in "${runs[@]}"; do
     # do between two checkpoints (docs/training.md), so the call's best is kept beside the latest.
     mapfile -t ckpts < <(find "$dir" -maxdepth 1 -name 'model_*.pt' -newer "$res/gpu.txt" | sort -V | tail -n "${EVAL_LAST:-6}")
     [ ${#ckpts[@]} -gt 0 ] || { log "$label: no checkpoint this call"; continue; }
+    # A single checkpoint's documents would go to eval/ itself, so it is given its iter<N> directory.
+    where=$dir/eval; [ ${#ckpts[@]} -eq 1 ] && n=$(basename "${ckpts[0]}" .pt) && where=$where/iter${n#model_}
     python -m myodex_warp eval --checkpoint "${ckpts[@]}" --device cuda --episodes "${EVAL_EPISODES:-64}" --label "$label" \
-      --json "$dir/eval" > "$res/eval_$label.log" 2>&1 &
+      --json "$where" > "$res/eval_$label.log" 2>&1 &
   done
 done
 wait

@@ -218,9 +218,9 @@ def student(expert, tmp_path_factory) -> Path:
   return script("distill").main(args + ["--out", str(out)])[0]
 
 
-def test_finetune_from_a_student_takes_its_actor_and_a_fresh_critic(student, runs, monkeypatch):
-  """A distilled student has no critic: the fine-tune loads its actor and leaves the critic as the run's seed
-  initialised it."""
+def record_prior_load(monkeypatch) -> dict:
+  """Makes the fine-tunes record the critic before the prior is loaded (`fresh critic`, as the run's seed
+  initialised it) and the actor and critic after."""
   loaded = {}
   load_prior = finetune_lib.load_prior
 
@@ -236,6 +236,13 @@ def test_finetune_from_a_student_takes_its_actor_and_a_fresh_critic(student, run
     return record
 
   monkeypatch.setattr(finetune_lib, "load_prior", recording_load_prior)
+  return loaded
+
+
+def test_finetune_from_a_student_takes_its_actor_and_a_fresh_critic(student, runs, monkeypatch):
+  """A distilled student has no critic: the fine-tune loads its actor and leaves the critic as the run's seed
+  initialised it."""
+  loaded = record_prior_load(monkeypatch)
   args = tiny_args(runs, "finetune_student", tasks=("cup-drink1",), iterations=1) + ["--prior", str(student)]
   result, summary = script("finetune").main(args)
   expected = runner_lib.load_checkpoint(student)["actor_state_dict"]
@@ -266,6 +273,37 @@ def test_critic_warmup_keeps_the_students_actor_for_its_iterations(student, runs
   critic = [k for k in first["critic_state_dict"] if not k.startswith("obs_normalizer")]
   assert set(first["optimizer_state_dict"]["state"]) == set(range(len(weights), len(weights) + len(critic)))
   assert set(second["optimizer_state_dict"]["state"]) == set(range(len(weights) + len(critic)))
+
+
+def test_the_warmup_trains_the_critic_at_its_own_rate_and_the_actor_starts_at_the_runs(student, runs, monkeypatch):
+  """With one Adam step an iteration, a parameter's first step is its rate times g / (|g| + eps), so the largest
+  is the rate: the warm-up's moves the critic by 1e-3, the actor's first step after it by 1e-5, the run's rate,
+  which the checkpoints' optimizer holds."""
+  loaded = record_prior_load(monkeypatch)
+  args = tiny_args(runs, "finetune_warmup_rate", tasks=("cup-drink1",), iterations=2, save_interval=1)
+  one_step = ["--ppo.num-learning-epochs", "1", "--ppo.num-mini-batches", "1", "--ppo.schedule", "fixed"]
+  rates = ["--ppo.learning-rate", "1e-5", "--ppo.critic-warmup", "1", "--ppo.critic-warmup-learning-rate", "1e-3"]
+  result, _ = script("finetune").main(args + one_step + rates + ["--prior", str(student)])
+  first, second = (runner_lib.load_checkpoint(result.run_dir / f"model_{i}.pt") for i in (1, 2))
+
+  def largest_step(before: dict, after: dict) -> float:
+    return max(float((after[k] - before[k]).abs().max()) for k in before if not k.startswith("obs_normalizer"))
+
+  # Within float32's spacing at the parameters' size (1.2e-7 near 1.6, the log-std), 1.2 % of the smaller step.
+  assert largest_step(loaded["critic"], first["critic_state_dict"]) == pytest.approx(1e-3, rel=0.02)
+  assert largest_step(loaded["actor"], first["actor_state_dict"]) == 0.0
+  assert largest_step(first["actor_state_dict"], second["actor_state_dict"]) == pytest.approx(1e-5, rel=0.02)
+  for data in (first, second):
+    assert data["optimizer_state_dict"]["param_groups"][0]["lr"] == 1e-5
+
+
+def test_a_critic_warmup_rate_needs_a_warmup(student, runs):
+  args = tiny_args(runs, "finetune_rate_alone", tasks=("cup-drink1",)) + ["--prior", str(student)]
+  with pytest.raises(MyoDexError, match=r"ppo.critic_warmup_learning_rate 0.001 is the rate of a warm-up, and ppo.critic_warmup is 0"):
+    script("finetune").main(args + ["--ppo.critic-warmup-learning-rate", "1e-3"])
+  with pytest.raises(MyoDexError, match=r"ppo.critic_warmup_learning_rate is -0.001; give a learning rate > 0"):
+    script("finetune").main(args + ["--ppo.critic-warmup", "1", "--ppo.critic-warmup-learning-rate", "-1e-3"])
+  assert not (runs / "finetune_rate_alone").exists()
 
 
 def test_a_frozen_actor_normalizer_stays_the_students(student, runs):
@@ -338,6 +376,38 @@ def test_noisy_rollouts_label_their_states_with_the_experts_mean_actions(expert)
   with torch.inference_mode():
     mean = actor(TensorDict({"policy": noisy_obs}, batch_size=[len(noisy_obs)]))
   torch.testing.assert_close(labels, mean, rtol=0, atol=1e-6)
+
+
+def test_dagger_rolls_the_student_out_and_labels_its_states_with_the_experts_actions(expert, student, tmp_path):
+  """A DAgger pair is a state the student's own rollout reaches and the expert's mean action there: with the
+  expert driving, the rollout is the expert's; with the student, it parts from it after the reset's states."""
+  data = runner_lib.load_checkpoint(expert.checkpoint)
+  env = MyoDexEnv(runner_lib.env_cfg_from_infos(data["infos"], num_envs=8, device="cpu"))
+  expert_actor = load_policy(data, env, str(expert.checkpoint))
+  student_actor = load_policy(runner_lib.load_checkpoint(student), env, str(student))
+  own_obs, own_labels, _ = distill_lib.collect(expert.checkpoint, 64, 8, "cpu")
+  driven_obs, driven_labels, _ = distill_lib.collect(expert.checkpoint, 64, 8, "cpu", driver=expert_actor)
+  assert torch.equal(driven_obs, own_obs) and torch.equal(driven_labels, own_labels)
+  dagger_obs, dagger_labels, _ = distill_lib.collect(expert.checkpoint, 64, 8, "cpu", driver=student_actor)
+  assert torch.equal(dagger_obs[:8], own_obs[:8])
+  assert (dagger_obs[8:] - own_obs[8:]).abs().max() > 1e-3
+  with torch.inference_mode():
+    mean = expert_actor(TensorDict({"policy": dagger_obs}, batch_size=[len(dagger_obs)]))
+  torch.testing.assert_close(dagger_labels, mean, rtol=0, atol=1e-6)
+  # Two rounds add 128 pairs each to the cloning's 128 and train 2 more epochs each on the grown set.
+  args = ["--experts", str(expert.checkpoint), "--pairs-per-expert", "128", "--num-envs", "8", "--epochs", "2", "--batch-size", "64"]
+  path, losses = script("distill").main(args + ["--dagger-rounds", "2", "--out", str(tmp_path / "dagger")])
+  record = json.loads((tmp_path / "dagger" / "distill.json").read_text())
+  assert len(losses) == 1 + 3 * 2 and record["losses"] == losses
+  assert [r["pairs"] for r in record["dagger"]] == [256, 384]
+  assert all(r["loss_on_its_states"] > 0 for r in record["dagger"])
+  assert runner_lib.load_checkpoint(path)["infos"]["samples"] == 384
+
+
+def test_distill_refuses_negative_dagger_rounds(expert, tmp_path):
+  with pytest.raises(MyoDexError, match=r"dagger_rounds is -1; give a number of rounds >= 0"):
+    script("distill").main(["--experts", str(expert.checkpoint), "--dagger-rounds", "-1", "--out", str(tmp_path / "s")])
+  assert not (tmp_path / "s").exists()
 
 
 def test_distill_refuses_a_bad_noise_std(expert, tmp_path):

@@ -54,6 +54,10 @@ class PpoCfg:
   """Iterations at the run's start whose updates train the critic alone, the actor as the run starts it. A
   distilled student's critic starts fresh, and PPO on a fresh critic's advantages undoes what the student
   learned; these iterations let the critic learn the student's values first (docs/training.md)."""
+  critic_warmup_learning_rate: float | None = None
+  """The learning rate of the warm-up's updates (None: `learning_rate`). The actor's updates then start from
+  `learning_rate`: a fine-tune at low action noise keeps what its prior holds only at a small rate (1e-5), at
+  which a fresh critic hardly learns (docs/training.md)."""
   freeze_actor_normalizer: bool = False
   """Keep the actor's observation normaliser as the run starts it (a prior's), the critic's still updated. A
   multi-task policy's normaliser holds the statistics of all its tasks; refitting it to one task's observations
@@ -133,6 +137,11 @@ def check(cfg: TrainCfg) -> None:
       raise MyoDexError(f"{name} is {value}; it must be a positive integer")
   if cfg.ppo.critic_warmup < 0:
     raise MyoDexError(f"ppo.critic_warmup is {cfg.ppo.critic_warmup}; give a number of iterations >= 0 (0: none)")
+  rate = cfg.ppo.critic_warmup_learning_rate
+  if rate is not None and not (rate > 0.0 and math.isfinite(rate)):
+    raise MyoDexError(f"ppo.critic_warmup_learning_rate is {rate}; give a learning rate > 0, or None for ppo.learning_rate")
+  if rate is not None and cfg.ppo.critic_warmup == 0:
+    raise MyoDexError(f"ppo.critic_warmup_learning_rate {rate} is the rate of a warm-up, and ppo.critic_warmup is 0; give both")
   if cfg.runner.max_samples <= 0 and cfg.runner.max_iterations < 1:
     raise MyoDexError(f"runner.max_iterations is {cfg.runner.max_iterations}; give a positive number or runner.max_samples")
   if samples_per_iteration(cfg) < cfg.ppo.num_mini_batches:

@@ -4,9 +4,14 @@ Each expert checkpoint is rolled out on the tasks it was trained on, collecting 
 observation, action) pairs; the action is the expert's mean, and the rollout steps with it or, with `noise_std`,
 with Gaussian noise added to it, so that the student sees the states its own noise leads to (DART's noise
 injection). A fresh actor (MLP `hidden_dims`, the experts' observation normalisation fitted on the collected
-set) is trained with Adadelta on the mean squared error to the experts' actions. The student is saved as `<out>/student.pt` in the format of the PPO
-checkpoints' actor (kind `student`, no critic), so `evaluate` loads it; `<out>/distill.json` records the
-imitation loss before training and after every epoch.
+set) is trained with Adadelta on the mean squared error to the experts' actions. Each of `dagger_rounds` rounds
+then rolls the student itself out on every expert's tasks (its mean action, plus the noise), labels the states
+it reaches with the expert's mean action, adds `pairs_per_expert` such pairs per expert and trains `epochs`
+more epochs on the whole set (DAgger), so that the student learns the way back from its own mistakes.
+
+The student is saved as `<out>/student.pt` in the format of the PPO checkpoints' actor (kind `student`, no
+critic), so `evaluate` loads it; `<out>/distill.json` records the imitation loss before training and after every
+epoch, and per DAgger round the student's loss on the states it reached before it trained on them.
 """
 
 from __future__ import annotations
@@ -46,14 +51,19 @@ class DistillCfg:
   """Standard deviation of the noise added to the experts' actions in their rollouts (the labels stay their mean
   actions). A student cloned from noiseless rollouts fails under the action noise of its fine-tune
   (docs/training.md); 0 rolls out deterministically."""
+  dagger_rounds: int = 0
+  """Rounds of DAgger after the cloning: the student's own rollouts, labelled by the experts (module docstring)."""
   device: str = "cpu"
   out: str = "runs/student"
   seed: int = 0
 
 
-def collect(checkpoint: str | Path, pairs: int, num_envs: int, device: str, noise_std: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, dict]:
-  """Rolls out an expert, stepping with its mean action plus Gaussian noise of `noise_std` (torch's global
-  generator): its policy observations (pairs, dim), mean actions (pairs, 45), infos."""
+def collect(
+  checkpoint: str | Path, pairs: int, num_envs: int, device: str, noise_std: float = 0.0, driver: torch.nn.Module | None = None
+) -> tuple[torch.Tensor, torch.Tensor, dict]:
+  """Rolls out on an expert's tasks, stepping with the mean action of `driver` (default: the expert itself) plus
+  Gaussian noise of `noise_std` (torch's global generator): the policy observations (pairs, dim), the expert's
+  mean actions in them (pairs, 45), the expert's infos."""
   data = load_checkpoint(checkpoint)
   env = MyoDexEnv(env_cfg_from_infos(data["infos"], num_envs=num_envs, device=device))
   actor = load_policy(data, env, str(checkpoint))
@@ -62,9 +72,10 @@ def collect(checkpoint: str | Path, pairs: int, num_envs: int, device: str, nois
   observations, actions = [], []
   with torch.inference_mode():
     for _ in range(math.ceil(pairs / num_envs)):
-      action = actor(obs)
+      label = actor(obs)
       observations.append(obs["policy"].clone())
-      actions.append(action.clone())
+      actions.append(label.clone())
+      action = label if driver is None else driver(obs)
       if noise_std > 0.0:
         action = action + noise_std * torch.randn_like(action)
       obs, _, _, _ = vec.step(action)
@@ -81,6 +92,24 @@ def imitation_loss(actor: torch.nn.Module, obs: torch.Tensor, actions: torch.Ten
   return total / len(obs)
 
 
+def fit(student: torch.nn.Module, optimizer: torch.optim.Optimizer, obs: torch.Tensor, actions: torch.Tensor, cfg: DistillCfg) -> list[float]:
+  """`cfg.epochs` epochs of the mean squared action error over the set in shuffled batches; the set's loss after
+  each epoch."""
+  student.train()
+  losses = []
+  for epoch in range(cfg.epochs):
+    order = torch.randperm(len(obs), device=obs.device)
+    for start in range(0, len(obs), cfg.batch_size):
+      batch = order[start : start + cfg.batch_size]
+      loss = ((student(TensorDict({"policy": obs[batch]}, batch_size=[len(batch)])) - actions[batch]) ** 2).mean()
+      optimizer.zero_grad()
+      loss.backward()
+      optimizer.step()
+    losses.append(imitation_loss(student, obs, actions, cfg.batch_size))
+    print(f"epoch {epoch + 1}/{cfg.epochs}  imitation loss {losses[-1]:.5f}", flush=True)
+  return losses
+
+
 def distill(cfg: DistillCfg) -> tuple[Path, list[float]]:
   """Collects the experts' pairs, trains the student; returns its checkpoint and the loss before and per epoch."""
   if not cfg.experts:
@@ -89,6 +118,8 @@ def distill(cfg: DistillCfg) -> tuple[Path, list[float]]:
     raise MyoDexError(
       f"pairs_per_expert {cfg.pairs_per_expert}, batch_size {cfg.batch_size} and epochs {cfg.epochs} must be positive"
     )
+  if cfg.dagger_rounds < 0:
+    raise MyoDexError(f"dagger_rounds is {cfg.dagger_rounds}; give a number of rounds >= 0 (0: cloning alone)")
   check_noise_std(cfg.noise_std, zero="0 rolls out deterministically")
   torch.manual_seed(cfg.seed)
   sets = [collect(path, cfg.pairs_per_expert, cfg.num_envs, cfg.device, cfg.noise_std) for path in cfg.experts]
@@ -101,20 +132,21 @@ def distill(cfg: DistillCfg) -> tuple[Path, list[float]]:
   actor_cfg = {**first["actor_cfg"], "hidden_dims": list(cfg.hidden_dims)}
   obs_groups = {"actor": ["policy"]}
   student = build_actor(TensorDict({"policy": obs[:1]}, batch_size=[1]), actor_cfg, obs_groups, actions.shape[-1]).to(obs.device)
-  student.train()
+  # The normaliser is fitted on the experts' own states once; DAgger's rounds leave it, so that the weights the
+  # earlier epochs trained keep their inputs.
   student.update_normalization(TensorDict({"policy": obs}, batch_size=[len(obs)]))
   losses = [imitation_loss(student, obs, actions, cfg.batch_size)]
   optimizer = torch.optim.Adadelta(student.parameters(), lr=cfg.learning_rate)
-  for epoch in range(cfg.epochs):
-    order = torch.randperm(len(obs), device=obs.device)
-    for start in range(0, len(obs), cfg.batch_size):
-      batch = order[start : start + cfg.batch_size]
-      loss = ((student(TensorDict({"policy": obs[batch]}, batch_size=[len(batch)])) - actions[batch]) ** 2).mean()
-      optimizer.zero_grad()
-      loss.backward()
-      optimizer.step()
-    losses.append(imitation_loss(student, obs, actions, cfg.batch_size))
-    print(f"epoch {epoch + 1}/{cfg.epochs}  imitation loss {losses[-1]:.5f}", flush=True)
+  losses += fit(student, optimizer, obs, actions, cfg)
+  rounds = []
+  for k in range(cfg.dagger_rounds):
+    new = [collect(path, cfg.pairs_per_expert, cfg.num_envs, cfg.device, cfg.noise_std, driver=student) for path in cfg.experts]
+    new_obs, new_actions = torch.cat([o for o, _, _ in new]), torch.cat([a for _, a, _ in new])
+    rounds.append({"round": k + 1, "loss_on_its_states": imitation_loss(student, new_obs, new_actions, cfg.batch_size)})
+    print(f"DAgger round {k + 1}/{cfg.dagger_rounds}: imitation loss on the student's states {rounds[-1]['loss_on_its_states']:.5f}", flush=True)
+    obs, actions = torch.cat([obs, new_obs]), torch.cat([actions, new_actions])
+    losses += fit(student, optimizer, obs, actions, cfg)
+    rounds[-1]["pairs"] = len(obs)
   tasks = [t for _, _, infos in sets for t in infos["tasks"]]
   infos = {
     "iteration": 0,
@@ -132,5 +164,6 @@ def distill(cfg: DistillCfg) -> tuple[Path, list[float]]:
   out = Path(cfg.out)
   out.mkdir(parents=True, exist_ok=True)
   path = atomic_save({"actor_state_dict": student.state_dict(), "iter": 0, "infos": infos}, out / "student.pt")
-  atomic_write_text(out / "distill.json", json.dumps({"config": dataclasses.asdict(cfg), "losses": losses}, indent=2))
+  record = {"config": dataclasses.asdict(cfg), "losses": losses, "dagger": rounds}
+  atomic_write_text(out / "distill.json", json.dumps(record, indent=2))
   return path, losses

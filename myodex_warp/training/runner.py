@@ -528,23 +528,33 @@ def _most_over(processes: Processes, counts: dict) -> dict:
 
 
 @contextmanager
-def critic_only(alg) -> Iterator[None]:
-  """The block's PPO updates of `alg` train the critic alone.
+def critic_only(alg, learning_rate: float | None = None) -> Iterator[None]:
+  """The block's PPO updates of `alg` train the critic alone, at `learning_rate` where given.
 
-  The actor's parameters take no gradient, so Adam leaves them and their moments as they are; the learning
-  rate stays where it is, since the adaptive schedule would read the drift of the actor's observation
-  normaliser during the rollout as a small KL and raise the rate for nothing.
+  The actor's parameters take no gradient, so Adam leaves them and their moments as they are; the adaptive
+  schedule is held, since it would read the drift of the actor's observation normaliser during the rollout as a
+  small KL and raise the rate for nothing. The rate the block found is restored after it, so that the actor's
+  first updates take that one, whatever rate the critic learned at.
   """
-  params, schedule = list(alg.actor.parameters()), alg.schedule
+  params, schedule, rate = list(alg.actor.parameters()), alg.schedule, alg.learning_rate
   for param in params:
     param.requires_grad_(False)
   alg.schedule = "fixed"
+  _set_learning_rate(alg, rate if learning_rate is None else learning_rate)
   try:
     yield
   finally:
     for param in params:
       param.requires_grad_(True)
     alg.schedule = schedule
+    _set_learning_rate(alg, rate)
+
+
+def _set_learning_rate(alg, rate: float) -> None:
+  # rsl-rl's PPO keeps the rate twice: the schedule's value and the optimizer's, which a fixed schedule steps with.
+  alg.learning_rate = rate
+  for group in alg.optimizer.param_groups:
+    group["lr"] = rate
 
 
 def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None = None) -> RunResult:
@@ -613,7 +623,7 @@ def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None 
     if nan_seen:
       raise MyoDexError(f"the environment returned NaN observations or rewards in iteration {progress.iteration + 1}")
     collect_s = time.time() - start
-    warming = critic_only(alg) if progress.iteration < cfg.ppo.critic_warmup else nullcontext()
+    warming = critic_only(alg, cfg.ppo.critic_warmup_learning_rate) if progress.iteration < cfg.ppo.critic_warmup else nullcontext()
     with update_precision(alg, cfg.ppo.update_precision), warming:
       losses = alg.update()
     # Once per iteration, as it synchronises with the device; the backends warn about buffers that overflowed.
