@@ -460,6 +460,10 @@ def test_study_names_the_checkpoint_a_fine_tune_started_from():
   # The noise the fine-tune started from is a flag where it replaced the prior's, not at its default 0.
   assert study.recipe_flags(dict(config, noise_std=0.0)) == ("gpu", ["--prior runs/ham/latest.pt"])
   assert study.recipe_flags(dict(config, noise_std=0.1)) == ("gpu", ["--prior runs/ham/latest.pt", "--noise-std 0.1"])
+  # A multi-task run records a prior too, "" when it started from scratch, which is then no flag.
+  scratch = dict(dataclasses.asdict(gpu_preset(("pretrain14",))), prior="", noise_std=0.0)
+  assert study.recipe_flags(scratch) == ("gpu", [])
+  assert study.recipe_flags(dict(scratch, prior="runs/student/student.pt")) == ("gpu", ["--prior runs/student/student.pt"])
 
 
 def test_study_rejects_a_directory_without_a_config(tmp_path, capsys):

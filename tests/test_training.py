@@ -4,8 +4,8 @@ distillation, evaluation and atomic checkpoint writes."""
 from __future__ import annotations
 
 import json
-import os
 import math
+import os
 import subprocess
 import sys
 import warnings
@@ -304,6 +304,28 @@ def test_a_critic_warmup_rate_needs_a_warmup(student, runs):
   with pytest.raises(MyoDexError, match=r"ppo.critic_warmup_learning_rate is -0.001; give a learning rate > 0"):
     script("finetune").main(args + ["--ppo.critic-warmup", "1", "--ppo.critic-warmup-learning-rate", "-1e-3"])
   assert not (runs / "finetune_rate_alone").exists()
+
+
+def test_a_multitask_run_starts_from_a_student(student, runs):
+  """`train/multitask.py --prior` loads the student into a run over two tasks: with its one iteration a critic
+  warm-up, model_1's actor has the student's weights and the noise it was given, and the run is a prior."""
+  args = tiny_args(runs, "multitask_student", tasks=("cup-drink1", "airplane-lift"), iterations=1, save_interval=1)
+  result = script("multitask").main(args + ["--prior", str(student), "--noise-std", "0.05", "--ppo.critic-warmup", "1"])
+  start = runner_lib.load_checkpoint(student)["actor_state_dict"]
+  data = runner_lib.load_checkpoint(result.run_dir / "model_1.pt")
+  assert data["infos"]["kind"] == "prior" and data["infos"]["tasks"] == ["cup-drink1", "airplane-lift"]
+  for key, tensor in start.items():
+    if key == "distribution.log_std_param":
+      torch.testing.assert_close(data["actor_state_dict"][key], torch.full_like(tensor, math.log(0.05)))
+    elif not key.startswith("obs_normalizer"):
+      assert torch.equal(data["actor_state_dict"][key], tensor), key
+  assert json.loads((result.run_dir / "config.json").read_text())["prior"] == str(student)
+
+
+def test_a_multitask_noise_std_needs_a_prior(runs):
+  with pytest.raises(MyoDexError, match=r"noise_std 0.05 sets a prior's action noise, and no --prior is given"):
+    script("multitask").main(tiny_args(runs, "multitask_noise_alone") + ["--noise-std", "0.05"])
+  assert not (runs / "multitask_noise_alone").exists()
 
 
 def test_a_frozen_actor_normalizer_stays_the_students(student, runs):

@@ -36,9 +36,9 @@ _BOOKKEEPING = {
   "env.cache_dir", "env.device", "env.seed", "budgets", "solve_success",
 }
 
-# The defaults of a fine-tune's own fields that change how it learns, so that a setting left at its default
-# is no flag; `prior` has no such default worth leaving out, and is always shown.
-_FINETUNE_DEFAULTS = {"noise_std": FinetuneCfg.noise_std}
+# The defaults of the fields a run from a checkpoint adds, so that a setting left at its default is no flag: a
+# multi-task run from scratch has the prior "", a fine-tune always a prior, which is then shown.
+_FINETUNE_DEFAULTS = {"noise_std": FinetuneCfg.noise_std, "prior": ""}
 
 
 def _flat(tree: dict, prefix: str = "") -> dict[str, object]:
