@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensordict import TensorDict
 
 from myodex_warp.analysis.report import load_eval
@@ -295,6 +296,10 @@ def test_the_warmup_trains_the_critic_at_its_own_rate_and_the_actor_starts_at_th
   assert largest_step(first["actor_state_dict"], second["actor_state_dict"]) == pytest.approx(1e-5, rel=0.02)
   for data in (first, second):
     assert data["optimizer_state_dict"]["param_groups"][0]["lr"] == 1e-5
+  # TensorBoard logs the rate each update stepped at.
+  events = EventAccumulator(str(result.run_dir))
+  events.Reload()
+  assert [e.value for e in events.Scalars("Loss/learning_rate")] == pytest.approx([1e-3, 1e-5], rel=1e-6)
 
 
 def test_a_critic_warmup_rate_needs_a_warmup(student, runs):

@@ -626,6 +626,8 @@ def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None 
     warming = critic_only(alg, cfg.ppo.critic_warmup_learning_rate) if progress.iteration < cfg.ppo.critic_warmup else nullcontext()
     with update_precision(alg, cfg.ppo.update_precision), warming:
       losses = alg.update()
+      # The rate the update stepped at: during a warm-up the critic's own, which the block gives back at its end.
+      learning_rate = alg.learning_rate
     # Once per iteration, as it synchronises with the device; the backends warn about buffers that overflowed.
     report = env.physics.overflow()
     overflow = _most_over(processes, {"overflowed": report.overflowed, **report.counts()})
@@ -640,7 +642,7 @@ def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None 
     record.update(collect_s=round(collect_s, 3), update_s=round(dt - collect_s, 3), overflowed=overflow.pop("overflowed"), buffers=overflow)
     if processes.main:
       append_jsonl(run_dir / METRICS, record)
-      _log_tensorboard(writer, progress.iteration, record, losses, alg, rollout.log)
+      _log_tensorboard(writer, progress.iteration, record, losses, learning_rate, alg, rollout.log)
       for name, value in _buffer_scalars(record["buffers"]):
         writer.add_scalar(name, value, progress.iteration)
       print(_progress_line(record, total), flush=True)
@@ -671,10 +673,10 @@ def save(runner: OnPolicyRunner, run_dir: Path, iteration: int, infos: dict) -> 
   return path
 
 
-def _log_tensorboard(writer: SummaryWriter, it: int, record: dict, losses: dict, alg, env_log: dict) -> None:
+def _log_tensorboard(writer: SummaryWriter, it: int, record: dict, losses: dict, learning_rate: float, alg, env_log: dict) -> None:
   for key, value in losses.items():
     writer.add_scalar(f"Loss/{key}", value, it)
-  writer.add_scalar("Loss/learning_rate", alg.learning_rate, it)
+  writer.add_scalar("Loss/learning_rate", learning_rate, it)
   writer.add_scalar("Policy/mean_std", float(alg.get_policy().output_std.detach().mean()), it)
   writer.add_scalar("Perf/samples_per_s", record["samples_per_s"], it)
   writer.add_scalar("Perf/collect_s", record["collect_s"], it)
