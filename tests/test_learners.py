@@ -329,6 +329,30 @@ def test_a_learner_from_a_student_takes_its_actor_and_a_fresh_critic(runs, alone
     assert torch.equal(tensor[tuned], tensor[scratch]), f"critic.{key}"
 
 
+@pytest.mark.slow
+def test_a_frozen_actor_normalizer_stays_the_priors_in_the_learners_with_one(runs, alone):
+  """--ppo.freeze-actor-normalizer: after two iterations the prior learner's actor normaliser is the prior's to
+  the bit, its critic's has counted its samples, and the scratch learner beside it has fitted its own."""
+  prior = alone.run_dirs["expert_airplane-fly1"] / "latest.pt"
+  cfg = _cfg(runs, "frozen", ("cup-drink1", f"cup-drink1={prior}"))
+  result = learners_lib.train_learners(dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, freeze_actor_normalizer=True)))
+  start = runner_lib.load_checkpoint(prior)
+  tuned = runner_lib.load_checkpoint(result.run_dirs["finetune_cup-drink1"] / "latest.pt")
+  scratch = runner_lib.load_checkpoint(result.run_dirs["expert_cup-drink1"] / "latest.pt")
+  own = WORLDS * STEPS * ITERATIONS
+  for key in ("obs_normalizer._mean", "obs_normalizer._var", "obs_normalizer._std", "obs_normalizer.count"):
+    assert torch.equal(tuned["actor_state_dict"][key], start["actor_state_dict"][key]), key
+  assert int(tuned["critic_state_dict"]["obs_normalizer.count"]) == int(start["critic_state_dict"]["obs_normalizer.count"]) + own
+  assert int(scratch["actor_state_dict"]["obs_normalizer.count"]) == own
+
+
+def test_learners_refuse_a_critic_warmup_before_writing(tmp_path):
+  cfg = _cfg(tmp_path, "g", ("cup-drink1",))
+  with pytest.raises(MyoDexError, match=r"ppo.critic_warmup is 3; the learners take no critic warm-up yet"):
+    learners_lib.train_learners(dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, critic_warmup=3)))
+  assert not (tmp_path / "g").exists()
+
+
 def test_learners_refuse_a_bad_noise_std_before_writing(tmp_path):
   cfg = dataclasses.replace(_cfg(tmp_path, "g", ("cup-drink1",)), noise_std=-0.1)
   with pytest.raises(MyoDexError, match=r"noise_std -0.1 is not a standard deviation"):

@@ -114,11 +114,13 @@ class StackedModel:
         x = self.activation(x)
     return x
 
-  def update_normalization(self, x: torch.Tensor) -> None:
-    """EmpiricalNormalization.update per learner on (K, m, dim) raw inputs."""
+  def update_normalization(self, x: torch.Tensor, keep: torch.Tensor | None = None) -> None:
+    """EmpiricalNormalization.update per learner on (K, m, dim) raw inputs; the learners where `keep` (K,) is
+    true leave theirs as they are."""
     if not self.normalize:
       return
     b = self.buffers
+    kept = {name: value[keep].clone() for name, value in b.items() if name.startswith("obs_normalizer")} if keep is not None else {}
     count_x = torch.tensor(x.shape[1], dtype=b["obs_normalizer.count"].dtype, device=x.device)
     var_x = torch.var(x, dim=1, unbiased=False, keepdim=True)
     mean_x = torch.mean(x, dim=1, keepdim=True)
@@ -128,6 +130,8 @@ class StackedModel:
     b["obs_normalizer._mean"] += rate * delta_mean
     b["obs_normalizer._var"] += rate * (var_x - b["obs_normalizer._var"] + delta_mean * (mean_x - b["obs_normalizer._mean"]))
     b["obs_normalizer._std"] = torch.sqrt(b["obs_normalizer._var"])
+    for name, value in kept.items():
+      b[name][keep] = value
 
 
 class BatchedAdam:
@@ -244,6 +248,8 @@ class BatchedPPO:
     self.optimizer = BatchedAdam([*actor.params.values(), *critic.params.values()], self.learning_rate)
     self.num_actions = actor.params["distribution.log_std_param"].shape[-1]
     self.storage = Storage.empty(steps, self.k, n, obs, self.num_actions, self.device)
+    self.frozen_actor_normalizer: torch.Tensor | None = None
+    """(K,) bool: the learners whose actor's observation normaliser stays as it starts; None: none of them."""
 
   def _distribution(self, obs: Obs) -> Normal:
     mean = self.actor.forward(self.actor.latent(obs, self.k))
@@ -336,8 +342,8 @@ class BatchedPPO:
         totals["surrogate"] += surrogate_loss.detach()
         totals["entropy"] += entropy.detach().mean(1)
     with torch.no_grad():
-      for model in (self.actor, self.critic):
-        model.update_normalization(torch.cat([obs[g] for g in model.obs_groups], dim=-1))
+      for model, keep in ((self.actor, self.frozen_actor_normalizer), (self.critic, None)):
+        model.update_normalization(torch.cat([obs[g] for g in model.obs_groups], dim=-1), keep)
     s.step = 0
     return {key: total / (cfg.num_learning_epochs * cfg.num_mini_batches) for key, total in totals.items()}
 

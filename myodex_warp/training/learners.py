@@ -290,8 +290,8 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
   """Trains (or resumes) every learner of `cfg` for the configured budget; see the module docstring."""
   if cfg.ppo.update_precision != "fp32":
     raise unknown_value("update precision of the learners", cfg.ppo.update_precision, ("fp32",))
-  if cfg.ppo.critic_warmup or cfg.ppo.freeze_actor_normalizer:
-    raise MyoDexError("the learners take neither ppo.critic_warmup nor ppo.freeze_actor_normalizer yet; train such a run with train/finetune.py")
+  if cfg.ppo.critic_warmup:
+    raise MyoDexError(f"ppo.critic_warmup is {cfg.ppo.critic_warmup}; the learners take no critic warm-up yet: train such a run with train/finetune.py")
   resume = bool(cfg.resume)
   if resume:
     cfg, group_dir = _resumed_group_cfg(cfg)
@@ -320,6 +320,9 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
   world_learner = torch.arange(k, device=env.device).repeat_interleave(n)
   env.metrics = LearnerMetrics(world_learner, env.metrics.success_frames, env.device, env.metrics.hold_last)
   alg = build_algorithm(cfg, env, [learner_seed(cfg.seed, learner.task) for learner in learners])
+  if cfg.ppo.freeze_actor_normalizer:
+    # A prior's normaliser is what its weights were trained on; a learner from scratch has none to keep.
+    alg.frozen_actor_normalizer = torch.tensor([bool(learner.prior) for learner in learners], device=env.device)
   progress = _load_start(alg, env, learners, run_dirs, priors, resume, cfg.noise_std)
   train_cfg = cfg_lib.rsl_rl_cfg(cfg)
 
