@@ -49,6 +49,52 @@ def _rollout(g: torch.Generator, n: int, steps: int, dims=(10, 13)) -> tuple[lis
   return obs, rewards, dones, time_outs
 
 
+def _paired(cfg: TrainCfg, n: int, steps: int, obs: list[TensorDict]) -> tuple[PPO, bp.BatchedPPO, torch.nn.Module]:
+  """rsl-rl's PPO and a BatchedPPO of two learners, the second rsl-rl's networks (returned: the actor as built)."""
+  train_cfg = rsl_rl_cfg(cfg)
+  torch.manual_seed(0)
+  actor, critic = bp.template_models(obs[0], train_cfg["actor"], train_cfg["critic"], train_cfg["obs_groups"])
+  # Normalisers away from their initial state, so that their use and update are checked too.
+  actor.update_normalization(obs[0])
+  critic.update_normalization(obs[1])
+  alg_kwargs = {k: v for k, v in train_cfg["algorithm"].items() if k != "class_name"}
+  ref = PPO(copy.deepcopy(actor), copy.deepcopy(critic), RolloutStorage("rl", n, steps, obs[0], [45], "cpu"), device="cpu", **alg_kwargs)
+  ref.train_mode()
+  generators = [torch.Generator().manual_seed(1), torch.Generator().manual_seed(2)]
+  mine = bp.BatchedPPO(bp.StackedModel(actor, 2, "cpu"), bp.StackedModel(critic, 2, "cpu"), cfg.ppo, generators, n, steps, obs[0])
+  return ref, mine, actor
+
+
+def _collect(ref: PPO, mine: bp.BatchedPPO, rollout, other) -> None:
+  """One rollout: rsl-rl's on `rollout`, the batched learners' with learner 0 on `other` and learner 1 on
+  `rollout`, with rsl-rl's sampled actions, so that both update on the same batch."""
+  obs, rewards, dones, time_outs = rollout
+  storage, steps = ref.storage, len(rewards)
+  both = lambda a, b: torch.cat((a, b))  # noqa: E731
+  for t in range(steps):
+    ref.act(obs[t])
+    ref.process_env_step(obs[t + 1], rewards[t], dones[t], {"time_outs": time_outs[t]})
+    mine.act({key: both(other[0][t][key], obs[t][key]) for key in ("policy", "critic")})
+    mine.storage.actions[t, 1] = storage.actions[t]
+    mine.storage.actions_log_prob[t, 1] = storage.actions_log_prob[t, :, 0]
+    mine.process_env_step(both(other[1][t], rewards[t]), both(other[2][t], dones[t]), both(other[3][t], time_outs[t]))
+  ref.compute_returns(obs[steps])
+  mine.compute_returns({key: both(other[0][steps][key], obs[steps][key]) for key in ("policy", "critic")})
+
+
+def _update_both(ref: PPO, mine: bp.BatchedPPO, seed: int) -> tuple[dict, dict]:
+  # rsl-rl draws its permutation from torch's global generator; learner 1's generator is seeded alike.
+  torch.manual_seed(seed)
+  mine.generators[1].manual_seed(seed)
+  return ref.update(), mine.update()
+
+
+def _assert_networks_match(ref: PPO, mine: bp.BatchedPPO, atol: float) -> None:
+  for model, stacked in ((ref.actor, mine.actor), (ref.critic, mine.critic)):
+    for name, value in model.state_dict().items():
+      torch.testing.assert_close(stacked.state_dict(1)[name], value, rtol=0, atol=atol, msg=name)
+
+
 @pytest.mark.parametrize("schedule, learning_rate, atol", [("adaptive", 1e-3, 1e-6), ("fixed", 3e-2, 2e-5)])
 def test_one_learners_update_is_rsl_rl_ppos(schedule, learning_rate, atol):
   """Learner 1 of two gets rsl-rl's rollout (learner 0 other data); after GAE and one update of 2 epochs × 4
@@ -60,78 +106,89 @@ def test_one_learners_update_is_rsl_rl_ppos(schedule, learning_rate, atol):
   """
   torch.set_num_threads(1)
   cfg = TrainCfg(ppo=PpoCfg(**{**SMALL_PPO, "schedule": schedule, "learning_rate": learning_rate}))
-  train_cfg = rsl_rl_cfg(cfg)
   steps, n = 8, 6
   g = torch.Generator().manual_seed(3)
-  other = _rollout(g, n, steps)
-  obs, rewards, dones, time_outs = _rollout(g, n, steps)
-  torch.manual_seed(0)
-  actor, critic = bp.template_models(obs[0], train_cfg["actor"], train_cfg["critic"], train_cfg["obs_groups"])
-  # Normalisers away from their initial state, so that their use and update are checked too.
-  actor.update_normalization(obs[0])
-  critic.update_normalization(obs[1])
-  alg_kwargs = {k: v for k, v in train_cfg["algorithm"].items() if k != "class_name"}
-  storage = RolloutStorage("rl", n, steps, obs[0], [45], "cpu")
-  ref = PPO(copy.deepcopy(actor), copy.deepcopy(critic), storage, device="cpu", **alg_kwargs)
-  ref.train_mode()
-  for t in range(steps):
-    ref.act(obs[t])
-    ref.process_env_step(obs[t + 1], rewards[t], dones[t], {"time_outs": time_outs[t]})
-  ref.compute_returns(obs[steps])
-
-  stacked_actor, stacked_critic = bp.StackedModel(actor, 2, "cpu"), bp.StackedModel(critic, 2, "cpu")
-  generators = [torch.Generator().manual_seed(1), torch.Generator().manual_seed(2)]
-  mine = bp.BatchedPPO(stacked_actor, stacked_critic, cfg.ppo, generators, n, steps, obs[0])
-  both = lambda a, b: torch.cat((a, b))  # noqa: E731
-  for t in range(steps):
-    mine.act({key: both(other[0][t][key], obs[t][key]) for key in ("policy", "critic")})
-    # rsl-rl's sampled actions replace this learner's own, so both update on the same batch.
-    mine.storage.actions[t, 1] = storage.actions[t]
-    mine.storage.actions_log_prob[t, 1] = storage.actions_log_prob[t, :, 0]
-    mine.process_env_step(both(other[1][t], rewards[t]), both(other[2][t], dones[t]), both(other[3][t], time_outs[t]))
-  mine.compute_returns({key: both(other[0][steps][key], obs[steps][key]) for key in ("policy", "critic")})
+  other, rollout = _rollout(g, n, steps), _rollout(g, n, steps)
+  ref, mine, actor = _paired(cfg, n, steps, rollout[0])
+  _collect(ref, mine, rollout, other)
+  storage = ref.storage
   torch.testing.assert_close(mine.storage.values[:, 1], storage.values[..., 0], rtol=0, atol=1e-6)
   torch.testing.assert_close(mine.storage.returns[:, 1], storage.returns[..., 0], rtol=0, atol=1e-6)
   torch.testing.assert_close(mine.storage.advantages[:, 1], storage.advantages[..., 0], rtol=0, atol=1e-6)
 
-  # rsl-rl draws its permutation from torch's global generator; learner 1's generator is seeded alike.
-  torch.manual_seed(11)
-  generators[1].manual_seed(11)
-  ref_losses = ref.update()
-  losses = mine.update()
+  ref_losses, losses = _update_both(ref, mine, 11)
   for key in ("value", "surrogate", "entropy"):
     assert float(losses[key][1]) == pytest.approx(ref_losses[key], rel=1e-5, abs=1e-7)
   assert float(mine.learning_rate[1]) == ref.learning_rate
   assert (ref.learning_rate != learning_rate) == (schedule == "adaptive")
-  for model, stacked in ((ref.actor, stacked_actor), (ref.critic, stacked_critic)):
-    for name, value in model.state_dict().items():
-      torch.testing.assert_close(stacked.state_dict(1)[name], value, rtol=0, atol=atol, msg=name)
+  _assert_networks_match(ref, mine, atol)
   # The update moved the weights by far more than the tolerance.
-  assert (stacked_actor.state_dict(1)["mlp.0.weight"] - actor.state_dict()["mlp.0.weight"]).abs().max() > 1e-4
+  assert (mine.actor.state_dict(1)["mlp.0.weight"] - actor.state_dict()["mlp.0.weight"]).abs().max() > 1e-4
+
+
+def test_a_warmup_update_and_the_next_are_rsl_rl_ppos():
+  """Update 1 trains the critic alone, rsl-rl's PPO under `runner.critic_only` at 3e-3 and the learners under
+  `BatchedPPO.critic_only`; update 2 trains both networks at the run's adaptive rate. After update 1 the actors'
+  weights are as they started, to the bit, and the rate is the run's 1e-3 again; after update 2 every weight is
+  rsl-rl's. Adam's steps: the critic's parameters 2 × 8 mini-batches, the actor's 8, as torch counts them, so
+  the actor's first step after the warm-up is bias-corrected as a first step."""
+  torch.set_num_threads(1)
+  cfg = TrainCfg(ppo=PpoCfg(**SMALL_PPO))
+  steps, n = 8, 6
+  g = torch.Generator().manual_seed(5)
+  first, other = _rollout(g, n, steps), _rollout(g, n, steps)
+  ref, mine, actor = _paired(cfg, n, steps, first[0])
+  _collect(ref, mine, first, other)
+  with runner_lib.critic_only(ref, 3e-3), mine.critic_only(3e-3):
+    assert float(mine.learning_rate[1]) == ref.optimizer.param_groups[0]["lr"] == 3e-3
+    _update_both(ref, mine, 11)
+  # The weights, that is: the normaliser has counted the rollout, as in any update.
+  for name, value in actor.named_parameters():
+    assert torch.equal(ref.actor.state_dict()[name], value) and torch.equal(mine.actor.state_dict(1)[name], value), name
+  assert ref.learning_rate == float(mine.learning_rate[1]) == float(mine.learning_rate[0]) == 1e-3
+  _assert_networks_match(ref, mine, 1e-6)
+
+  second, other = _rollout(g, n, steps), _rollout(g, n, steps)
+  _collect(ref, mine, second, other)
+  _update_both(ref, mine, 12)
+  assert float(mine.learning_rate[1]) == ref.learning_rate != 1e-3
+  _assert_networks_match(ref, mine, 1e-6)
+  assert (mine.actor.state_dict(1)["mlp.0.weight"] - actor.state_dict()["mlp.0.weight"]).abs().max() > 1e-4
+  saved = mine.optimizer.state_dict(1)["state"]
+  # torch's state dict lists the parameters in the order they were first stepped: the critic's first here.
+  torch_state = ref.optimizer.state_dict()["state"]
+  torch_steps = [float(torch_state[i]["step"]) for i in sorted(torch_state)]
+  n_actor = len(mine.actor.params)
+  assert [float(saved[i]["step"]) for i in range(len(saved))] == torch_steps == [8.0] * n_actor + [16.0] * len(mine.critic.params)
 
 
 def test_stacked_adam_is_torch_adam_and_its_state_loads_into_torch():
-  """Two learners with their own rates step as two torch Adams; learner 1's state dict loads into torch's Adam,
-  which then steps on as the stacked one."""
+  """Two learners with their own rates step as two torch Adams, the first parameter without a gradient in the
+  first step (torch then leaves it and its state alone); learner 1's state dict, with steps 2 and 3, loads into
+  torch's Adam, which then steps on as the stacked one."""
   g = torch.Generator().manual_seed(0)
   params = [torch.randn(2, 5, 3, generator=g).requires_grad_(), torch.randn(2, 7, generator=g).requires_grad_()]
   lr = torch.tensor([1e-2, 3e-3], dtype=torch.float64)
   stacked = bp.BatchedAdam(params, lr)
   singles = [[p[k].detach().clone().requires_grad_() for p in params] for k in range(2)]
   adams = [torch.optim.Adam(singles[k], lr=float(lr[k])) for k in range(2)]
-  for _ in range(3):
+  for step in range(3):
     grads = [torch.randn(p.shape, generator=g) for p in params]
+    if step == 0:
+      grads[0] = None
     for p, grad in zip(params, grads):
-      p.grad = grad.clone()
+      p.grad = None if grad is None else grad.clone()
     stacked.step()
     for k in range(2):
       for p, grad in zip(singles[k], grads):
-        p.grad = grad[k].clone()
+        p.grad = None if grad is None else grad[k].clone()
       adams[k].step()
   for k in range(2):
     for p, single in zip(params, singles[k]):
       torch.testing.assert_close(p[k].detach(), single.detach(), rtol=0, atol=1e-7)
-  adams[1].load_state_dict(stacked.state_dict(1))
+  saved = stacked.state_dict(1)
+  assert [float(saved["state"][i]["step"]) for i in range(2)] == [2.0, 3.0]
+  adams[1].load_state_dict(saved)
   grads = [torch.randn(p.shape, generator=g) for p in params]
   for p, single, grad in zip(params, singles[1], grads):
     p.grad, single.grad = grad.clone(), grad[1].clone()
@@ -346,11 +403,33 @@ def test_a_frozen_actor_normalizer_stays_the_priors_in_the_learners_with_one(run
   assert int(scratch["actor_state_dict"]["obs_normalizer.count"]) == own
 
 
-def test_learners_refuse_a_critic_warmup_before_writing(tmp_path):
-  cfg = _cfg(tmp_path, "g", ("cup-drink1",))
-  with pytest.raises(MyoDexError, match=r"ppo.critic_warmup is 3; the learners take no critic warm-up yet"):
-    learners_lib.train_learners(dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, critic_warmup=3)))
-  assert not (tmp_path / "g").exists()
+@pytest.mark.slow
+def test_a_critic_warmup_holds_every_learners_actor(runs, alone):
+  """--ppo.critic-warmup 1 at 3e-3, frozen actor normaliser: after iteration 1 the prior learner's actor is the
+  prior's to the bit, its Adam state holds the critic's parameters alone (8 steps: 2 epochs × 4 mini-batches)
+  and its rate is the run's 1e-3 again; after iteration 2 the actor has moved and taken 8 steps, the critic 16.
+  The scratch learner warms up as well."""
+  prior = alone.run_dirs["expert_airplane-fly1"] / "latest.pt"
+  cfg = _cfg(runs, "warmup", ("cup-drink1", f"cup-drink1={prior}"))
+  ppo = dataclasses.replace(cfg.ppo, critic_warmup=1, critic_warmup_learning_rate=3e-3, freeze_actor_normalizer=True)
+  result = learners_lib.train_learners(dataclasses.replace(cfg, ppo=ppo))
+  start = runner_lib.load_checkpoint(prior)
+  weights = lambda state: sum(not key.startswith("obs_normalizer") for key in state)  # noqa: E731
+  n_actor, n_critic = weights(start["actor_state_dict"]), weights(start["critic_state_dict"])
+  for name in ("finetune_cup-drink1", "expert_cup-drink1"):
+    warm = runner_lib.load_checkpoint(result.run_dirs[name] / "model_1.pt")
+    state = warm["optimizer_state_dict"]["state"]
+    assert sorted(state) == list(range(n_actor, n_actor + n_critic)), name
+    assert {float(s["step"]) for s in state.values()} == {8.0}
+    assert warm["optimizer_state_dict"]["param_groups"][0]["lr"] == 1e-3
+    last = runner_lib.load_checkpoint(result.run_dirs[name] / "model_2.pt")
+    steps = [float(s["step"]) for _, s in sorted(last["optimizer_state_dict"]["state"].items())]
+    assert steps == [8.0] * n_actor + [16.0] * n_critic, name
+    assert not torch.equal(last["actor_state_dict"]["mlp.0.weight"], warm["actor_state_dict"]["mlp.0.weight"])
+  tuned = runner_lib.load_checkpoint(result.run_dirs["finetune_cup-drink1"] / "model_1.pt")
+  for key, value in start["actor_state_dict"].items():
+    assert torch.equal(tuned["actor_state_dict"][key], value), key
+  assert not torch.equal(tuned["critic_state_dict"]["mlp.0.weight"], start["critic_state_dict"]["mlp.0.weight"])
 
 
 def test_learners_refuse_a_bad_noise_std_before_writing(tmp_path):

@@ -19,7 +19,8 @@ learner, and nothing of one learner's data enters another's arithmetic:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import torch
@@ -138,25 +139,30 @@ class BatchedAdam:
   """torch.optim.Adam (default betas, eps, no weight decay) over stacked parameters, a learning rate per learner.
 
   Its per-learner state is torch's: `step`, `exp_avg`, `exp_avg_sq` of each parameter, so `state_dict(k)` is
-  the optimizer state dict that rsl-rl's PPO saves (parameter order: the actor's, then the critic's).
+  the optimizer state dict that rsl-rl's PPO saves (parameter order: the actor's, then the critic's). As torch's,
+  a step leaves the parameters without a gradient and their state as they are: a critic's warm-up steps the
+  critic's parameters alone, and the actor's first step after it is its first in Adam's bias correction too.
   """
 
   def __init__(self, params: Sequence[torch.Tensor], lr: torch.Tensor):
     self.params = list(params)
     self.lr = lr
     k = lr.shape[0]
-    self.step_count = torch.zeros(k, dtype=torch.float64, device=lr.device)
+    self.step_count = [torch.zeros(k, dtype=torch.float64, device=lr.device) for _ in self.params]
+    """Each parameter's steps, (K,) each: torch's `step` of every parameter's state."""
     self.exp_avg = [torch.zeros_like(p) for p in self.params]
     self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
 
   @torch.no_grad()
   def step(self) -> None:
     beta1, beta2 = ADAM_BETAS
-    self.step_count += 1
-    bias1 = 1 - beta1**self.step_count
-    bias2_sqrt = (1 - beta2**self.step_count).sqrt()
-    step_size = self.lr / bias1
-    for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq):
+    for p, steps, m, v in zip(self.params, self.step_count, self.exp_avg, self.exp_avg_sq):
+      if p.grad is None:
+        continue
+      steps += 1
+      bias1 = 1 - beta1**steps
+      bias2_sqrt = (1 - beta2**steps).sqrt()
+      step_size = self.lr / bias1
       shape = (-1,) + (1,) * (p.dim() - 1)
       m.lerp_(p.grad, 1 - beta1)
       v.mul_(beta2).addcmul_(p.grad, p.grad, value=1 - beta2)
@@ -166,9 +172,9 @@ class BatchedAdam:
 
   def state_dict(self, k: int) -> dict:
     state = {
-      i: {"step": torch.tensor(float(self.step_count[k])), "exp_avg": m[k].cpu().clone(), "exp_avg_sq": v[k].cpu().clone()}
-      for i, (m, v) in enumerate(zip(self.exp_avg, self.exp_avg_sq))
-      if self.step_count[k] > 0
+      i: {"step": torch.tensor(float(steps[k])), "exp_avg": m[k].cpu().clone(), "exp_avg_sq": v[k].cpu().clone()}
+      for i, (steps, m, v) in enumerate(zip(self.step_count, self.exp_avg, self.exp_avg_sq))
+      if steps[k] > 0
     }
     group = {
       "lr": float(self.lr[k]), "betas": ADAM_BETAS, "eps": ADAM_EPS, "weight_decay": 0, "amsgrad": False,
@@ -184,10 +190,9 @@ class BatchedAdam:
       raise MyoDexError(f"the optimizer state holds {len(group['params'])} parameters; these networks have {len(self.params)}")
     self.lr[k] = group["lr"]
     with torch.no_grad():
-      steps = {float(s["step"]) for s in data["state"].values()}
-      self.step_count[k] = steps.pop() if steps else 0.0
-      for i, (m, v) in enumerate(zip(self.exp_avg, self.exp_avg_sq)):
+      for i, (steps, m, v) in enumerate(zip(self.step_count, self.exp_avg, self.exp_avg_sq)):
         s = data["state"].get(i, data["state"].get(str(i)))
+        steps[k] = 0.0 if s is None else float(s["step"])
         m[k] = 0.0 if s is None else s["exp_avg"]
         v[k] = 0.0 if s is None else s["exp_avg_sq"]
 
@@ -227,7 +232,11 @@ def _rowwise_exp(x: torch.Tensor) -> torch.Tensor:
 
 
 def _clip_grad_norm(params: Sequence[torch.Tensor], max_norm: float) -> None:
-  """`nn.utils.clip_grad_norm_` of one network, for each learner (params stacked over the leading dimension)."""
+  """`nn.utils.clip_grad_norm_` of one network, for each learner (params stacked over the leading dimension);
+  a network without gradients (an actor held by `BatchedPPO.critic_only`) is left alone."""
+  params = [p for p in params if p.grad is not None]
+  if not params:
+    return
   # (K, nparams), each learner's norms contiguous as torch's one vector of them: a reduction along a strided
   # dimension would sum in another order for one learner than for several.
   norms = torch.stack([p.grad.flatten(1).norm(dim=1) for p in params], dim=1).norm(dim=1)
@@ -250,6 +259,7 @@ class BatchedPPO:
     self.storage = Storage.empty(steps, self.k, n, obs, self.num_actions, self.device)
     self.frozen_actor_normalizer: torch.Tensor | None = None
     """(K,) bool: the learners whose actor's observation normaliser stays as it starts; None: none of them."""
+    self.schedule = cfg.schedule
 
   def _distribution(self, obs: Obs) -> Normal:
     mean = self.actor.forward(self.actor.latent(obs, self.k))
@@ -322,7 +332,7 @@ class BatchedPPO:
         log_prob = dist.log_prob(b["actions"]).sum(-1)
         values = self._values(b_obs)
         entropy = dist.entropy().sum(-1)
-        if cfg.schedule == "adaptive":
+        if self.schedule == "adaptive":
           self._adapt_learning_rate(b["mean"], b["std"], dist)
         ratio = torch.exp(log_prob - b["actions_log_prob"])
         surrogate = -b["advantages"] * ratio
@@ -346,6 +356,28 @@ class BatchedPPO:
         model.update_normalization(torch.cat([obs[g] for g in model.obs_groups], dim=-1), keep)
     s.step = 0
     return {key: total / (cfg.num_learning_epochs * cfg.num_mini_batches) for key, total in totals.items()}
+
+  @contextmanager
+  def critic_only(self, learning_rate: float | None = None) -> Iterator[None]:
+    """The block's updates train every learner's critic alone, at `learning_rate` where given: what
+    `runner.critic_only` does to rsl-rl's PPO, for each learner.
+
+    The actors take no gradient, so Adam leaves them and their moments as they are; the adaptive schedule is
+    held, and each learner's rate is restored after the block, so that its actor's first update takes it.
+    """
+    params, schedule, rates = list(self.actor.params.values()), self.schedule, self.learning_rate.clone()
+    for param in params:
+      param.requires_grad_(False)
+    self.schedule = "fixed"
+    if learning_rate is not None:
+      self.learning_rate.fill_(learning_rate)
+    try:
+      yield
+    finally:
+      for param in params:
+        param.requires_grad_(True)
+      self.schedule = schedule
+      self.learning_rate.copy_(rates)
 
   @torch.no_grad()
   def _adapt_learning_rate(self, old_mean: torch.Tensor, old_std: torch.Tensor, dist: Normal) -> None:

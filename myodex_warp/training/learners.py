@@ -29,6 +29,7 @@ import json
 import math
 import time
 import warnings
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -290,8 +291,6 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
   """Trains (or resumes) every learner of `cfg` for the configured budget; see the module docstring."""
   if cfg.ppo.update_precision != "fp32":
     raise unknown_value("update precision of the learners", cfg.ppo.update_precision, ("fp32",))
-  if cfg.ppo.critic_warmup:
-    raise MyoDexError(f"ppo.critic_warmup is {cfg.ppo.critic_warmup}; the learners take no critic warm-up yet: train such a run with train/finetune.py")
   resume = bool(cfg.resume)
   if resume:
     cfg, group_dir = _resumed_group_cfg(cfg)
@@ -349,7 +348,10 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
     if bool(nan_seen):
       raise MyoDexError(f"the environment returned NaN observations or rewards in iteration {progress.iteration + 1}")
     collect_s = time.time() - start
-    alg.update()
+    # As a single run's, the warm-up is the run's first iterations, counted from iteration 0 also when resumed.
+    warming = alg.critic_only(cfg.ppo.critic_warmup_learning_rate) if progress.iteration < cfg.ppo.critic_warmup else nullcontext()
+    with warming:
+      alg.update()
     overflow = env.physics.overflow()
     metrics = env.metrics.pop(names)
     dt = time.time() - start
