@@ -15,6 +15,9 @@
 # EVAL_LAST  how many of the checkpoints this call wrote are scored, the last ones (default 6); the best of the
 #        run's scored checkpoints travels back beside latest.pt, unless KEEP_BEST=0 (a group of many learners,
 #        whose checkpoints would pass what a call brings back).
+# WEIGHTS_ONLY=1  latest.pt and the best checkpoint travel back as weights only (the actor and critic with their
+#        normalisers, a third of the size: `runner.write_weights`), so that a group's checkpoints fit the
+#        repository; a later session starts fine-tunes from them (`--learners TASK=CHECKPOINT`), not resumes.
 # RUN_ROOT keeps the run directories on the machine for a later call to resume (default runs/recipes).
 # Every run's metrics.jsonl, config.json, versions.json, eval documents, latest.pt and best checkpoint land in
 # OUT/results.tgz.part.*, pieces of 15 MB (a call brings back files of 16 MiB at most):
@@ -35,6 +38,14 @@ run_dirs() { if [ "$(script "$2")" = train/learners.py ]; then find "$root/$1" -
 relative() { echo "${1#"$root"/}"; }
 label() { relative "$1" | tr / _; }
 log() { echo "== $(date -u +%H:%M:%S) $*" | tee -a "$res/log.txt"; }
+# A checkpoint into a results directory, whole or (WEIGHTS_ONLY=1) its weights alone.
+keep() {
+  if [ "${WEIGHTS_ONLY:-0}" = 1 ]; then
+    python -c "import sys; from myodex_warp.training.runner import write_weights; write_weights(*sys.argv[1:])" "$1" "$2/$(basename "$1")"
+  else
+    cp "$1" "$2/"
+  fi
+}
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$res/gpu.txt"
 # A fresh machine compiles MuJoCo Warp's kernels for minutes; one short run fills the kernel cache first, so
 # that the runs load it instead of each compiling the same kernels beside the others. A cache compiled ahead on
@@ -84,9 +95,10 @@ for r in "${runs[@]}"; do
     label=$(label "$dir"); dest=$res/runs/$(relative "$dir")
     grep -E "^\S.*samples|^  mean" "$res/eval_$label.log" 2>/dev/null | tee -a "$res/log.txt"
     mkdir -p "$dest"
-    cp -r "$dir"/{metrics.jsonl,config.json,versions.json,finetune.json,latest.pt,eval} "$dest/" 2>/dev/null
+    cp -r "$dir"/{metrics.jsonl,config.json,versions.json,finetune.json,eval} "$dest/" 2>/dev/null
+    [ -f "$dir/latest.pt" ] && keep "$dir/latest.pt" "$dest"
     [ "${KEEP_BEST:-1}" = 1 ] && best=$(python -c "import sys; from myodex_warp.analysis.study import load_run; print(load_run(sys.argv[1]).best_eval['checkpoint'])" "$dir") \
-      && cp "$best" "$dest/" && log "$label: best $best"
+      && keep "$best" "$dest" && log "$label: best $best"
   done
   # A group's own config and versions, beside its learners'.
   [ "$(script "${r#*:}")" = train/learners.py ] && cp "$root/$name"/{config.json,versions.json} "$res/runs/$name/" 2>/dev/null

@@ -160,6 +160,28 @@ def test_multitask_writes_run_and_resumes(prior, runs):
   assert resume["iteration"] == 2 and set(resume) == set(versions) | {"iteration"}
 
 
+def test_a_weights_only_checkpoint_keeps_the_networks_and_refuses_a_resume(prior, tmp_path):
+  """`write_weights`: the actor and critic with their normalisers to the bit, in about a third of the file
+  (0.34 measured on a full-size checkpoint); a run resumed from it is refused, its records left."""
+  run_dir = tmp_path / "run"
+  run_dir.mkdir()
+  for name in ("config.json", "versions.json", "metrics.jsonl"):
+    (run_dir / name).write_bytes((prior.run_dir / name).read_bytes())
+  full = prior.run_dir / "model_2.pt"
+  slim = runner_lib.write_weights(full, run_dir / "latest.pt")
+  data, weights = runner_lib.load_checkpoint(full), runner_lib.load_checkpoint(slim)
+  assert set(weights) == {"actor_state_dict", "critic_state_dict", "iter", "infos"} and weights["infos"] == data["infos"]
+  for part in ("actor_state_dict", "critic_state_dict"):
+    assert set(weights[part]) == set(data[part])
+    for key, tensor in data[part].items():
+      assert torch.equal(weights[part][key], tensor), f"{part}.{key}"
+  assert slim.stat().st_size < 0.4 * full.stat().st_size
+  records = (run_dir / "metrics.jsonl").read_text()
+  with pytest.raises(MyoDexError, match=r"latest.pt holds weights only, no optimizer state, so no run resumes from it"):
+    script("multitask").main(tiny_args(tmp_path, "prior", iterations=4) + ["--resume", str(run_dir)])
+  assert (run_dir / "metrics.jsonl").read_text() == records
+
+
 def test_existing_run_needs_resume(prior, runs):
   with pytest.raises(MyoDexError, match="already holds a run"):
     script("multitask").main(tiny_args(runs, "prior"))

@@ -59,6 +59,7 @@ from myodex_warp.training.runner import (
   _truncate_metrics,
   append_jsonl,
   atomic_save,
+  check_resumable,
   check_sizes,
   checkpoint_infos,
   from_dict,
@@ -277,6 +278,7 @@ def _load_start(
   for i, learner in enumerate(learners):
     run_dir = run_dirs[learner.name]
     data = load_checkpoint(run_dir / f"model_{iteration}.pt")
+    check_resumable(data, run_dir / f"model_{iteration}.pt")
     check_sizes(data["infos"], env.obs_dims, str(run_dir), env.num_actions)
     alg.load(i, data, optimizer=True)
     if "generator_state" in data:

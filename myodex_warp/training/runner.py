@@ -195,6 +195,24 @@ def load_checkpoint(path: str | Path) -> dict:
   return data
 
 
+def check_resumable(data: dict, path: str | Path) -> None:
+  """Raises MyoDexError when a checkpoint holds no optimizer state (`write_weights`, a student): a resumed
+  run's Adam would start afresh, which is a fine-tune, not the run continued."""
+  if "optimizer_state_dict" not in data:
+    raise MyoDexError(
+      f"{path} holds weights only, no optimizer state, so no run resumes from it; start one from it with "
+      "train/finetune.py --prior, or train/learners.py --learners <task>=<checkpoint>"
+    )
+
+
+def write_weights(src: str | Path, dest: str | Path) -> Path:
+  """Writes `src`'s checkpoint without Adam's state: the actor and critic with their normalisers, `iter` and
+  `infos`, all that a fine-tune or a prior learner starts from, in a third of the size. No run resumes from it
+  (`check_resumable`)."""
+  data = load_checkpoint(src)
+  return atomic_save({key: data[key] for key in ("actor_state_dict", "critic_state_dict", "iter", "infos") if key in data}, dest)
+
+
 def check_sizes(infos: dict, obs_dims: dict[str, int], where: str, num_actions: int) -> None:
   """Raises MyoDexError when a checkpoint's observation or action sizes differ from the environment's."""
   for group, size in infos["obs_dims"].items():
@@ -581,6 +599,7 @@ def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None 
   progress = Progress()
   if resume_from is not None:
     data = load_checkpoint(resume_from)
+    check_resumable(data, resume_from)
     check_sizes(data["infos"], env.obs_dims, str(resume_from), env.num_actions)
     runner.load(str(resume_from), map_location=str(env.device))
     progress = Progress(**{k: data["infos"][k] for k in ("iteration", "samples", "wall_time")})
