@@ -8,8 +8,9 @@
 #        "base:;rsi:--env.reference-starts 0.5". A run whose flags name `--prior CHECKPOINT` starts from that
 #        checkpoint's weights with train/finetune.py (one task, in a run of its own with its own config); one whose
 #        flags name `--learners TASK...` trains a group of single-task learners side by side with
-#        train/learners.py (a run directory per learner inside the run's). A run whose directory already holds
-#        latest.pt (a group: a learner's) resumes from it.
+#        train/learners.py (a run directory per learner inside the run's). Flags that begin with a script name
+#        it ("hs:train/multitask.py --prior S.pt --env.tasks hammer-use1 stamp-stamp1", a multi-task run from
+#        a checkpoint). A run whose directory already holds latest.pt (a group: a learner's) resumes from it.
 # STOP_AT  training stops this many seconds after the script started (default 420), leaving time to evaluate;
 #        a checkpoint is written every SAVE_INTERVAL iterations (default 5), so a stop loses at most that much.
 # EVAL_LAST  how many of the checkpoints this call wrote are scored, the last ones (default 6); the best of the
@@ -29,9 +30,17 @@ root=${RUN_ROOT:-runs/recipes}
 mkdir -p "$res" "$root"
 export MYODEX_WARP_CACHE=$PWD/.device-cache PYTHONUNBUFFERED=1 WARP_CACHE_PATH=$PWD/.warp-cache
 IFS=';' read -ra runs <<< "${RUNS:?set RUNS}"
-# The script of a run: the learners' for a group, the fine-tuning one for a run that starts from a checkpoint,
-# the multi-task one otherwise.
-script() { case " $1 " in *" --learners "*) echo train/learners.py ;; *" --prior "*) echo train/finetune.py ;; *) echo train/multitask.py ;; esac; }
+# The script of a run: the one its flags begin with (`train/multitask.py --prior S.pt ...`, a multi-task run
+# from a checkpoint), else the learners' for a group, the fine-tuning one for a run that starts from a
+# checkpoint, the multi-task one otherwise; `flags` are the run's flags without that script.
+script() {
+  local words=($1)
+  case "${words[0]:-}" in
+    train/*.py) echo "${words[0]}" ;;
+    *) case " $1 " in *" --learners "*) echo train/learners.py ;; *" --prior "*) echo train/finetune.py ;; *) echo train/multitask.py ;; esac ;;
+  esac
+}
+flags() { local words=($1); case "${words[0]:-}" in train/*.py) echo "${words[*]:1}" ;; *) echo "$1" ;; esac; }
 # The run directories of a run: its own, or a group's learners'.
 run_dirs() { if [ "$(script "$2")" = train/learners.py ]; then find "$root/$1" -mindepth 1 -maxdepth 1 -type d | sort; else echo "$root/$1"; fi; }
 # A run directory's path under RUN_ROOT (`NAME` or `NAME/LEARNER`), and the label of its eval documents and logs.
@@ -54,7 +63,7 @@ if [ ! -f .warp-cache/warmed ]; then
   first=${runs[0]}
   log "compiling the kernels ($(find .warp-cache -name '*.cubin' 2>/dev/null | wc -l) compiled ahead)"
   python "$(script "${first#*:}")" --device cuda --preset gpu --env.num-envs 512 --runner.num-steps-per-env 2 \
-    --runner.max-samples 0 --runner.max-iterations 1 --runner.log-root /tmp/warm --runner.run-name warm ${first#*:} \
+    --runner.max-samples 0 --runner.max-iterations 1 --runner.log-root /tmp/warm --runner.run-name warm $(flags "${first#*:}") \
     > "$res/warm.log" 2>&1 || { tail -n 20 "$res/warm.log"; exit 1; }
   touch .warp-cache/warmed
   log "kernels ready"
@@ -66,7 +75,7 @@ for r in "${runs[@]}"; do
   resume=()
   compgen -G "$root/$name/latest.pt" > /dev/null || compgen -G "$root/$name/*/latest.pt" > /dev/null && resume=(--resume "$root/$name")
   timeout "$budget" python "$(script "${r#*:}")" --device cuda --preset gpu --runner.max-samples 1000000000 \
-    --runner.save-interval "${SAVE_INTERVAL:-5}" --runner.log-root "$root" --runner.run-name "$name" ${r#*:} "${resume[@]}" \
+    --runner.save-interval "${SAVE_INTERVAL:-5}" --runner.log-root "$root" --runner.run-name "$name" $(flags "${r#*:}") "${resume[@]}" \
     > "$res/train_$name.log" 2>&1 &
 done
 wait
