@@ -241,7 +241,9 @@ def gpu_preset(tasks: Sequence[str] = ("pretrain14",)) -> TrainCfg:
   51.2 M samples, the paper's, took 14.2 min with rows at 480 for every world; on one H100 with these buffers
   it took 844 s of training, 14.65 min with startup, with nothing overflowing. The two groups step one after
   the other, as in that run; `--env.physics.concurrent-groups` steps them side by side (docs/performance.md).
-  Whether it learns as well as the paper preset has not been measured. A checkpoint every 10 iterations bounds
+  It does not solve pretrain14 by itself: with the recipe study's flags on top, S 0.20 after 2.9 M samples and
+  0.21 by 10 M, none solved; the flags and stages that solved two experts are in docs/training.md ("The recipe
+  study"), and become this preset once they solve pretrain14. A checkpoint every 10 iterations bounds
   what a crash loses to about 25 s of training at 4096 worlds and 2 minutes at 32000, whose whole budget is 64
   iterations; each checkpoint is 2.5 MB.
   """
