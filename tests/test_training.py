@@ -28,7 +28,7 @@ from myodex_warp.training import precision as precision_lib
 from myodex_warp.training import runner as runner_lib
 from myodex_warp.training.config import RunnerCfg, TrainCfg, check, cpu_preset, gpu_preset, paper_preset, parse_cli, samples_per_iteration
 from myodex_warp.training.distill import DistillCfg, distill
-from myodex_warp.training.evaluate import evaluate, load_policy, run_episodes
+from myodex_warp.training.evaluate import evaluate, evaluate_checkpoints, load_policy, mark_first_solved, run_episodes
 from tiny_runs import ROOT, SAMPLES, TASKS, script, tiny_args
 
 METRIC_KEYS = {"iteration", "samples", "wall_time", "samples_per_s", "processes", "collect_s", "update_s", "mean_reward", "step_reward", "episodes", "mean_success", "mean_error", "mean_length", "mean_lifted", "overflowed", "buffers", "tasks"}
@@ -495,6 +495,40 @@ def test_evaluate_writes_eval_documents(prior, tmp_path):
     assert doc["targets"] == "reachable" and doc["actions"] == {"arm": "absolute", "arm_scale": 0.5}
     assert doc["mean"]["num_tasks"] == 2 and all(t["episodes"] == 2 for t in doc["tasks"].values())
     assert doc["iterations"] == runner_lib.load_checkpoint(prior.checkpoint)["infos"]["iteration"]
+
+
+def test_the_samples_to_solve_are_the_earliest_solving_checkpoints():
+  """Three checkpoints given out of order: cup solved from the second on, apple never, plane at the first and
+  not at the third, which still records the first."""
+
+  def doc(samples: int, solved: dict[str, bool]) -> dict:
+    return {"samples": samples, "iterations": samples // 100, "tasks": {task: {"solved": s} for task, s in solved.items()}}
+
+  late = doc(300, {"cup": True, "apple": False, "plane": False})
+  first = doc(100, {"cup": False, "apple": False, "plane": True})
+  middle = doc(200, {"cup": True, "apple": False, "plane": True})
+  mark_first_solved([late, first, middle])
+  to_solve = lambda d: {t: (e["samples_to_solve"], e["iterations_to_solve"]) for t, e in d["tasks"].items()}  # noqa: E731
+  assert to_solve(first) == {"cup": (None, None), "apple": (None, None), "plane": (100, 1)}
+  assert to_solve(middle) == {"cup": (200, 2), "apple": (None, None), "plane": (100, 1)}
+  assert to_solve(late) == {"cup": (200, 2), "apple": (None, None), "plane": (100, 1)}
+
+
+def test_a_runs_checkpoints_scored_together_record_the_samples_to_solve(prior, tmp_path):
+  """Two checkpoints of one run: each document has every task's samples to solve (none solves: null), and
+  load_eval accepts them; a checkpoint scored alone has none."""
+  data = runner_lib.load_checkpoint(prior.checkpoint)
+  (tmp_path / "run").mkdir()
+  runner_lib.atomic_save(data, tmp_path / "run" / "model_2.pt")
+  data["infos"].update(iteration=1, samples=SAMPLES)
+  runner_lib.atomic_save(data, tmp_path / "run" / "model_1.pt")
+  results = evaluate_checkpoints([tmp_path / "run" / "model_1.pt", tmp_path / "run" / "model_2.pt"], episodes=1, out_dir=tmp_path / "both")
+  for result in results:
+    (path,) = result.directory.glob("*.json")
+    for entry in load_eval(path)["tasks"].values():
+      assert entry["samples_to_solve"] is None and entry["iterations_to_solve"] is None
+  alone = evaluate(tmp_path / "run" / "model_1.pt", episodes=1, out_dir=tmp_path / "alone")[0.0]
+  assert all("samples_to_solve" not in entry for entry in alone["tasks"].values())
 
 
 def test_evaluation_counts_one_episode_a_world_however_early_it_ends():

@@ -24,8 +24,10 @@ The writer defines the format and every analysis reads it (`myodex_warp.analysis
        "lifted": 0.9,                     share of the episodes whose object rose to the lift-bonus height
                                           (2 cm above its rest) at least once (optional, absent before it)
        "episodes": 10,
-       "samples_to_solve": 7700000,       optional: samples until training first reached S >= 0.8; null if never
-       "iterations_to_solve": 1880}},     optional: the same in training iterations; null if never
+       "samples_to_solve": 7700000,       optional: the samples of the run's earliest checkpoint scored in the
+                                          same call with S >= 0.8 (`evaluate.mark_first_solved`); null if none
+                                          up to this one; absent where a single checkpoint was scored
+       "iterations_to_solve": 1880}},     optional: the same in training iterations
    "mean": {"success": 0.8, "error": 0.01, "orientation": 0.3,   means over the tasks
             "lifted": 0.9,                (optional, as the tasks' lifted)
             "solved": 1,                  the number of solved tasks

@@ -139,8 +139,9 @@ def evaluate_checkpoints(
 
   Each checkpoint's documents go to `iter<N>/` (N its training iteration) under its directory (`out_dir`, or
   `eval/` beside it), where `myodex study` finds every one, so that a run's checkpoints can be scored side by
-  side and one chosen by what its policy does. A single checkpoint's go to the directory itself. Returns one
-  `CheckpointEval` per checkpoint, in their order.
+  side and one chosen by what its policy does. A single checkpoint's go to the directory itself. Where several
+  checkpoints of one run directory are scored together, their documents give each task's samples and
+  iterations to solve (`mark_first_solved`). Returns one `CheckpointEval` per checkpoint, in their order.
   """
   if not checkpoints:
     raise MyoDexError("no checkpoint given; e.g. --checkpoint runs/<run>/latest.pt")
@@ -186,20 +187,46 @@ def evaluate_checkpoints(
   env = MyoDexEnv(env_cfg)
   results = []
   for checkpoint, data, run_kind, (where, name) in zip(checkpoints, loaded, kinds, places):
-    infos = data["infos"]
     actor = load_policy(data, env, str(checkpoint))
-    where.mkdir(parents=True, exist_ok=True)
     docs = {}
     for level in noise_mm:
       # The environment reads the noise level at every observation, so one environment serves every level.
       env.cfg.observations.noise_mm = float(level)
-      doc = eval_document(str(checkpoint), infos, run_kind, name, episodes, level, env_cfg, run_episodes(env, actor))
+      docs[float(level)] = eval_document(str(checkpoint), data["infos"], run_kind, name, episodes, level, env_cfg, run_episodes(env, actor))
       # The backends warn of buffers that overflowed during the level's episodes, whose metrics are then wrong.
       env.physics.overflow()
-      atomic_write_text(where / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', name)}_noise{level:g}mm.json", json.dumps(doc, indent=2))
-      docs[float(level)] = doc
     results.append(CheckpointEval(where, docs))
+  runs: dict[tuple[Path, float], list[dict]] = {}
+  for checkpoint, result in zip(checkpoints, results):
+    for level, doc in result.docs.items():
+      runs.setdefault((checkpoint.resolve().parent, level), []).append(doc)
+  for docs in runs.values():
+    if len(docs) > 1:
+      mark_first_solved(docs)
+  for result, (_, name) in zip(results, places):
+    result.directory.mkdir(parents=True, exist_ok=True)
+    for level, doc in result.docs.items():
+      atomic_write_text(result.directory / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', name)}_noise{level:g}mm.json", json.dumps(doc, indent=2))
   return results
+
+
+def mark_first_solved(docs: Sequence[dict]) -> None:
+  """Sets `samples_to_solve` and `iterations_to_solve` of every task in the eval documents of one run's
+  checkpoints at one noise level: the samples and iterations of the earliest of those checkpoints that solved
+  the task (S >= 0.8), in its document and every later one; null before it, and in all where none solved it.
+
+  So the samples to solve are measured by the deterministic policy, at the spacing of the checkpoints scored:
+  an upper bound by at most that spacing.
+  """
+  ordered = sorted(docs, key=lambda doc: doc["samples"])
+  for task in ordered[0]["tasks"]:
+    first = None
+    for doc in ordered:
+      entry = doc["tasks"][task]
+      if first is None and entry["solved"]:
+        first = doc
+      entry["samples_to_solve"] = None if first is None else first["samples"]
+      entry["iterations_to_solve"] = None if first is None else first["iterations"]
 
 
 def noise_levels(values: list[str]) -> tuple[float, ...]:
