@@ -432,6 +432,17 @@ def test_a_critic_warmup_holds_every_learners_actor(runs, alone):
   assert not torch.equal(tuned["critic_state_dict"]["mlp.0.weight"], start["critic_state_dict"]["mlp.0.weight"])
 
 
+@pytest.mark.slow
+def test_every_learner_writes_a_checkpoint_at_each_budget(runs):
+  """Three iterations, a checkpoint every 10, a budget just past the first iteration's samples: each learner,
+  from scratch too, writes model_2.pt (the budget) and model_3.pt (the end)."""
+  cfg = _cfg(runs, "budgets", ("cup-drink1", "airplane-fly1"))
+  runner = dataclasses.replace(cfg.runner, max_iterations=3, save_interval=10)
+  result = learners_lib.train_learners(dataclasses.replace(cfg, runner=runner, budgets=(WORLDS * STEPS + 1,)))
+  for run_dir in result.run_dirs.values():
+    assert sorted(path.name for path in run_dir.glob("model_*.pt")) == ["model_2.pt", "model_3.pt"]
+
+
 def test_learners_refuse_a_bad_noise_std_before_writing(tmp_path):
   cfg = dataclasses.replace(_cfg(tmp_path, "g", ("cup-drink1",)), noise_std=-0.1)
   with pytest.raises(MyoDexError, match=r"noise_std -0.1 is not a standard deviation"):

@@ -376,6 +376,21 @@ def test_finetune_refuses_a_negative_critic_warmup(student, runs):
   assert not (runs / "finetune_bad_warmup").exists()
 
 
+def test_a_checkpoint_is_due_at_the_interval_the_end_and_each_budget():
+  """100 samples an iteration, a checkpoint every 5 of 12 iterations and at budgets 250 and 400: iterations 3
+  (250 first reached after 300), 4 (400 reached exactly), 5, 10 and 12."""
+  due = [it for it in range(1, 13) if runner_lib.checkpoint_due(it, 100 * it, 100, 5, 12, (250, 400))]
+  assert due == [3, 4, 5, 10, 12]
+
+
+def test_a_finetune_writes_a_checkpoint_at_each_budget(prior, runs):
+  """Three iterations of SAMPLES, a checkpoint every 10 and a budget just past the first iteration's samples:
+  model_2.pt (the budget) and model_3.pt (the end), no model_1.pt."""
+  args = tiny_args(runs, "finetune_budgets", tasks=("airplane-lift",), iterations=3, save_interval=10)
+  result, _ = script("finetune").main(args + ["--prior", str(prior.checkpoint), "--budgets", str(SAMPLES + 1)])
+  assert sorted(path.name for path in result.run_dir.glob("model_*.pt")) == ["model_2.pt", "model_3.pt"]
+
+
 def test_solve_summary_finds_first_solved_iteration():
   records = [{"iteration": i, "samples": 10 * i, "mean_success": s} for i, s in enumerate([None, 0.5, 0.85, 0.7, 0.9], 1)]
   summary = finetune_lib.solve_summary(records, (25, 1000), 0.8)

@@ -10,6 +10,10 @@ its fine-tune starts from its actor and a fresh critic, as a run from scratch in
    "success_at": {"4096000": 0.85, ...},                       success of the first iteration at or past each
                                                                sample budget; null where the run stopped earlier
    "final": {"iteration": 40, "samples": 40960, "success": 0.9}}
+
+These numbers are training's, from stochastic episodes. The run also writes a checkpoint at the first iteration
+at or past each budget, and `myodex eval` of the run's checkpoints measures the deterministic policy's S there
+and its samples to solve (`myodex_warp.training.evaluate.mark_first_solved`).
 """
 
 from __future__ import annotations
@@ -57,7 +61,8 @@ class FinetuneCfg(TrainCfg):
   prior: str = str(SHIPPED_PRIOR)
   """The prior's checkpoint (`runs/<prior>/latest.pt`); by default the one that ships with the project."""
   budgets: tuple[int, ...] = field(default_factory=_paper_budgets)
-  """Sample budgets at which success is recorded (default: the paper's 1k, 2k and 3k iterations)."""
+  """Sample budgets at which success is recorded (default: the paper's 1k, 2k and 3k iterations) and a checkpoint
+  is written, for `myodex eval` to score the policy there."""
   solve_success: float = 0.8
   noise_std: float = 0.0
   """The action noise's standard deviation (every action) the fine-tune starts from; 0 keeps the prior's. A prior
@@ -123,7 +128,7 @@ def finetune(cfg: FinetuneCfg) -> tuple[RunResult, dict]:
   tasks = registry.resolve(cfg.env.tasks)
   if len(tasks) != 1:
     raise MyoDexError(f"fine-tuning takes one task; env.tasks {list(cfg.env.tasks)} names {len(tasks)}")
-  result = train(cfg, prior=load_prior(cfg.prior, cfg.noise_std) if cfg.prior else None)
+  result = train(cfg, prior=load_prior(cfg.prior, cfg.noise_std) if cfg.prior else None, budgets=tuple(cfg.budgets))
   if not result.processes.main:
     # Under torchrun process 0 alone writes the run directory, this summary included.
     return result, {}

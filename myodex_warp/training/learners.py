@@ -61,6 +61,7 @@ from myodex_warp.training.runner import (
   atomic_save,
   check_resumable,
   check_sizes,
+  checkpoint_due,
   checkpoint_infos,
   from_dict,
   load_checkpoint,
@@ -76,7 +77,8 @@ class LearnersCfg(TrainCfg):
   learners: tuple[str, ...] = ("cup-drink1",)
   """`<task>` (from scratch) or `<task>=<prior checkpoint>`; a split name gives one learner per task."""
   budgets: tuple[int, ...] = field(default_factory=_paper_budgets)
-  """Sample budgets of the learners' finetune.json (as `train/finetune.py`)."""
+  """Sample budgets of the learners' finetune.json (as `train/finetune.py`), at which every learner, a scratch
+  one too, writes a checkpoint for `myodex eval`."""
   solve_success: float = 0.8
   noise_std: float = 0.0
   """The action noise's standard deviation (every action) the learners with a prior start from; 0 keeps each
@@ -361,7 +363,7 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
     progress.samples += per_learner
     progress.wall_time += dt
     step_rewards = (reward_sum / steps).tolist()
-    save = progress.iteration % cfg.runner.save_interval == 0 or progress.iteration == total
+    save = checkpoint_due(progress.iteration, progress.samples, per_learner, cfg.runner.save_interval, total, cfg.budgets)
     for i, (learner, learner_c, ret) in enumerate(zip(learners, cfgs, returns.pop())):
       run_dir = run_dirs[learner.name]
       task_metrics = {learner.task: metrics[learner.name]} if learner.name in metrics else {}

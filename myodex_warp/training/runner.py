@@ -55,7 +55,7 @@ import platform
 import subprocess
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from importlib import metadata
@@ -575,10 +575,20 @@ def _set_learning_rate(alg, rate: float) -> None:
     group["lr"] = rate
 
 
-def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None = None) -> RunResult:
+def checkpoint_due(iteration: int, samples: int, per_iteration: int, save_interval: int, total: int, budgets: Sequence[int] = ()) -> bool:
+  """Whether iteration `iteration`, after which the run has `samples`, writes `model_<iteration>.pt`: every
+  `save_interval` iterations, the last one, and the first at or past each of the sample `budgets`, so that
+  `myodex eval` can score the policy at them."""
+  crossed = any(samples - per_iteration < budget <= samples for budget in budgets)
+  return iteration % save_interval == 0 or iteration == total or crossed
+
+
+def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None = None, budgets: Sequence[int] = ()) -> RunResult:
   """Runs (or resumes) PPO as configured; returns the run directory, the final checkpoint and the counters.
 
-  `prior(runner, env)` is called on a fresh run before the first iteration (fine-tuning loads weights there).
+  A checkpoint is written at every `runner.save_interval` iterations, at the end and at each of the sample
+  `budgets` (`checkpoint_due`). `prior(runner, env)` is called on a fresh run before the first iteration
+  (fine-tuning loads weights there).
   `on_update(runner, progress)` is called in every process after each iteration's update; the tests check with
   it that the processes of a torchrun hold the same weights. The updates of the run's first `ppo.critic_warmup`
   iterations train the critic alone (`critic_only`); a resumed run counts them from its iteration 0.
@@ -665,7 +675,7 @@ def train(cfg: TrainCfg, prior: Prior | None = None, on_update: OnUpdate | None 
       for name, value in _buffer_scalars(record["buffers"]):
         writer.add_scalar(name, value, progress.iteration)
       print(_progress_line(record, total), flush=True)
-    if progress.iteration % cfg.runner.save_interval == 0 or progress.iteration == total:
+    if checkpoint_due(progress.iteration, progress.samples, n, cfg.runner.save_interval, total, budgets):
       checkpoint = run_dir / f"model_{progress.iteration}.pt"
       if processes.main:
         save(runner, run_dir, progress.iteration, infos())
