@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Trains several recipes side by side on one CUDA machine, then scores each checkpoint with `myodex eval`
-# (deterministic actions from the pre-grasp, EVAL_EPISODES episodes a task). The asset cache is in .device-cache.
+# (deterministic actions from the pre-grasp, EVAL_EPISODES episodes a task, at the observation noise levels
+# EVAL_NOISE_MM, default 0: MuJoCo C plays one episode each time, and "0,2" also scores episodes that differ).
+# The asset cache is in .device-cache.
 #
 #   RUNS="NAME:FLAGS;NAME:FLAGS" STOP_AT=SECONDS bash scripts/recipe_runs.sh OUT
 #
@@ -92,7 +94,7 @@ for r in "${runs[@]}"; do
     [ ${#ckpts[@]} -gt 0 ] || { log "$label: no checkpoint this call"; continue; }
     # A single checkpoint's documents would go to eval/ itself, so it is given its iter<N> directory.
     where=$dir/eval; [ ${#ckpts[@]} -eq 1 ] && n=$(basename "${ckpts[0]}" .pt) && where=$where/iter${n#model_}
-    python -m myodex_warp eval --checkpoint "${ckpts[@]}" --device cuda --episodes "${EVAL_EPISODES:-64}" --label "$label" \
+    python -m myodex_warp eval --checkpoint "${ckpts[@]}" --device cuda --episodes "${EVAL_EPISODES:-64}" --noise-mm "${EVAL_NOISE_MM:-0}" --label "$label" \
       --json "$where" > "$res/eval_$label.log" 2>&1 &
   done
 done
