@@ -186,27 +186,29 @@ def evaluate_checkpoints(
       )
   env = MyoDexEnv(env_cfg)
   results = []
+  runs: dict[tuple[Path, float], list[tuple[Path, dict]]] = {}
   for checkpoint, data, run_kind, (where, name) in zip(checkpoints, loaded, kinds, places):
     actor = load_policy(data, env, str(checkpoint))
+    where.mkdir(parents=True, exist_ok=True)
     docs = {}
     for level in noise_mm:
       # The environment reads the noise level at every observation, so one environment serves every level.
       env.cfg.observations.noise_mm = float(level)
-      docs[float(level)] = eval_document(str(checkpoint), data["infos"], run_kind, name, episodes, level, env_cfg, run_episodes(env, actor))
+      doc = eval_document(str(checkpoint), data["infos"], run_kind, name, episodes, level, env_cfg, run_episodes(env, actor))
       # The backends warn of buffers that overflowed during the level's episodes, whose metrics are then wrong.
       env.physics.overflow()
+      # Written at once, so that an evaluation cut short keeps the checkpoints it scored.
+      path = where / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', name)}_noise{level:g}mm.json"
+      atomic_write_text(path, json.dumps(doc, indent=2))
+      runs.setdefault((checkpoint.resolve().parent, float(level)), []).append((path, doc))
+      docs[float(level)] = doc
     results.append(CheckpointEval(where, docs))
-  runs: dict[tuple[Path, float], list[dict]] = {}
-  for checkpoint, result in zip(checkpoints, results):
-    for level, doc in result.docs.items():
-      runs.setdefault((checkpoint.resolve().parent, level), []).append(doc)
-  for docs in runs.values():
-    if len(docs) > 1:
-      mark_first_solved(docs)
-  for result, (_, name) in zip(results, places):
-    result.directory.mkdir(parents=True, exist_ok=True)
-    for level, doc in result.docs.items():
-      atomic_write_text(result.directory / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', name)}_noise{level:g}mm.json", json.dumps(doc, indent=2))
+  # A run's checkpoints scored together give its samples to solve, once all of them are scored.
+  for written in runs.values():
+    if len(written) > 1:
+      mark_first_solved([doc for _, doc in written])
+      for path, doc in written:
+        atomic_write_text(path, json.dumps(doc, indent=2))
   return results
 
 
