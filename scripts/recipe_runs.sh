@@ -13,7 +13,10 @@
 #        train/learners.py (a run directory per learner inside the run's). Flags that begin with a script name
 #        it ("hs:train/multitask.py --prior S.pt --env.tasks hammer-use1 stamp-stamp1", a multi-task run from
 #        a checkpoint). A run whose directory already holds latest.pt (a group: a learner's) resumes from it.
-# STOP_AT  training stops this many seconds after the script started (default 420), leaving time to evaluate;
+# STOP_AT  training stops this many seconds after the script started (default 420), leaving time to evaluate
+#        (a group of 14 learners scored at two noise levels takes about 90 s);
+# END_AT   the evaluations stop this many seconds after the script started (default 560), so that what they
+#        scored is packed within a device call's 600 s; each checkpoint's documents are written as it is scored.
 #        a checkpoint is written every SAVE_INTERVAL iterations (default 5), so a stop loses at most that much.
 # EVAL_LAST  how many of the checkpoints this call wrote are scored, the last ones (default 6); the best of the
 #        run's scored checkpoints travels back beside latest.pt, unless KEEP_BEST=0 (a group of many learners,
@@ -45,18 +48,9 @@ script() {
 flags() { local words=($1); case "${words[0]:-}" in train/*.py) echo "${words[*]:1}" ;; *) echo "$1" ;; esac; }
 # The run directories of a run: its own, or a group's learners'.
 run_dirs() { if [ "$(script "$2")" = train/learners.py ]; then find "$root/$1" -mindepth 1 -maxdepth 1 -type d | sort; else echo "$root/$1"; fi; }
-# A run directory's path under RUN_ROOT (`NAME` or `NAME/LEARNER`), and the label of its eval documents and logs.
-relative() { echo "${1#"$root"/}"; }
-label() { relative "$1" | tr / _; }
+# The label of a run directory's eval documents and logs: its path under RUN_ROOT (`NAME`, `NAME/LEARNER`), flat.
+label() { echo "${1#"$root"/}" | tr / _; }
 log() { echo "== $(date -u +%H:%M:%S) $*" | tee -a "$res/log.txt"; }
-# A checkpoint into a results directory, whole or (WEIGHTS_ONLY=1) its weights alone.
-keep() {
-  if [ "${WEIGHTS_ONLY:-0}" = 1 ]; then
-    python -c "import sys; from myodex_warp.training.runner import write_weights; write_weights(*sys.argv[1:])" "$1" "$2/$(basename "$1")"
-  else
-    cp "$1" "$2/"
-  fi
-}
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$res/gpu.txt"
 # A fresh machine compiles MuJoCo Warp's kernels for minutes; one short run fills the kernel cache first, so
 # that the runs load it instead of each compiling the same kernels beside the others. A cache compiled ahead on
@@ -81,6 +75,8 @@ for r in "${runs[@]}"; do
     > "$res/train_$name.log" 2>&1 &
 done
 wait
+# `timeout 0` would not stop at all, so the evaluations get at least a second.
+eval_budget=$(( ${END_AT:-560} - SECONDS )); [ "$eval_budget" -ge 1 ] || eval_budget=1
 for r in "${runs[@]}"; do
   name=${r%%:*}
   tail -n 3 "$res/train_$name.log" | tee -a "$res/log.txt"
@@ -94,26 +90,21 @@ for r in "${runs[@]}"; do
     [ ${#ckpts[@]} -gt 0 ] || { log "$label: no checkpoint this call"; continue; }
     # A single checkpoint's documents would go to eval/ itself, so it is given its iter<N> directory.
     where=$dir/eval; [ ${#ckpts[@]} -eq 1 ] && n=$(basename "${ckpts[0]}" .pt) && where=$where/iter${n#model_}
-    python -m myodex_warp eval --checkpoint "${ckpts[@]}" --device cuda --episodes "${EVAL_EPISODES:-64}" --noise-mm "${EVAL_NOISE_MM:-0}" --label "$label" \
+    timeout "$eval_budget" python -m myodex_warp eval --checkpoint "${ckpts[@]}" --device cuda --episodes "${EVAL_EPISODES:-64}" --noise-mm "${EVAL_NOISE_MM:-0}" --label "$label" \
       --json "$where" > "$res/eval_$label.log" 2>&1 &
   done
 done
 wait
+collected=()
 for r in "${runs[@]}"; do
-  name=${r%%:*}
-  mapfile -t dirs < <(run_dirs "$name" "${r#*:}")
-  for dir in "${dirs[@]}"; do
-    label=$(label "$dir"); dest=$res/runs/$(relative "$dir")
-    grep -E "^\S.*samples|^  mean" "$res/eval_$label.log" 2>/dev/null | tee -a "$res/log.txt"
-    mkdir -p "$dest"
-    cp -r "$dir"/{metrics.jsonl,config.json,versions.json,finetune.json,eval} "$dest/" 2>/dev/null
-    [ -f "$dir/latest.pt" ] && keep "$dir/latest.pt" "$dest"
-    [ "${KEEP_BEST:-1}" = 1 ] && best=$(python -c "import sys; from myodex_warp.analysis.study import load_run; print(load_run(sys.argv[1]).best_eval['checkpoint'])" "$dir") \
-      && keep "$best" "$dest" && log "$label: best $best"
-  done
-  # A group's own config and versions, beside its learners'.
-  [ "$(script "${r#*:}")" = train/learners.py ] && cp "$root/$name"/{config.json,versions.json} "$res/runs/$name/" 2>/dev/null
+  mapfile -t dirs < <(run_dirs "${r%%:*}" "${r#*:}")
+  for dir in "${dirs[@]}"; do grep -E "^\S.*samples|^  mean" "$res/eval_$(label "$dir").log" 2>/dev/null | tee -a "$res/log.txt"; done
+  collected+=("${dirs[@]}")
 done
+# Every run's record, eval documents, latest.pt and (KEEP_BEST) best checkpoint, in one process: a start of
+# Python per run directory costs seconds, minutes for a group of learners.
+python -c "import sys; from myodex_warp.analysis.study import collect; collect(sys.argv[5:], sys.argv[1], sys.argv[2], sys.argv[3] == '1', sys.argv[4] == '1')" \
+  "$root" "$res/runs" "${WEIGHTS_ONLY:-0}" "${KEEP_BEST:-1}" "${collected[@]}" | tee -a "$res/log.txt"
 log "done"
 # The pieces and the log alone are left under OUT, so that the few files a call brings back are these.
 tar czf - -C "$res" . | split -b 15m - "$out/results.tgz.part." && cp "$res/log.txt" "$out/" && rm -rf "$res"

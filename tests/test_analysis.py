@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
 from myodex_warp import cli
 from myodex_warp.analysis import noise, report, study, synergy
@@ -451,6 +452,43 @@ def test_study_keeps_the_best_evaluation_beside_the_latest(tmp_path):
   assert row["eval"]["samples"] == 5000
   assert "| 0.200 | 10.0 | 0.10 | — | 0/1 | 0.500 at 4.0k |" in study.markdown([row], None)
 
+
+
+def test_collect_brings_a_groups_records_latest_and_best_checkpoints_as_weights(tmp_path):
+  """`collect` (scripts/recipe_runs.sh): each learner of a group lands at its own path under the destination,
+  with its records, eval documents, latest.pt and the checkpoint of its best evaluation, written without Adam's
+  state; the group's own config travels beside them."""
+  root, dest = tmp_path / "recipes", tmp_path / "results"
+  group = root / "p14"
+  group.mkdir(parents=True)
+  (group / "config.json").write_text('{"group": true}')
+  learners = []
+  for name, best in (("expert_a", 1), ("expert_b", 2)):
+    docs = {}
+    for i, success in ((1, 0.6), (2, 0.4 if best == 1 else 0.9)):
+      doc = _eval("expert", name, {"hammer-use1": _task(success)})
+      doc["mean"]["success"], doc["samples"], doc["checkpoint"] = success, 1000 * i, str(group / name / f"model_{i}.pt")
+      docs[f"iter{i}.json"] = doc
+    run = _study_run(group, name, dataclasses.asdict(gpu_preset(("hammer-use1",))), docs)
+    for i in (1, 2):
+      checkpoint = {"actor_state_dict": {"w": torch.full((2,), float(i))}, "critic_state_dict": {}, "iter": i, "infos": {"kind": "expert"}}
+      torch.save(dict(checkpoint, optimizer_state_dict={"adam": torch.zeros(1000)}), run / f"model_{i}.pt")
+    (run / "latest.pt").write_bytes((run / "model_2.pt").read_bytes())
+    learners.append(run)
+  study.collect(learners, root, dest, weights_only=True, keep_best=True)
+  assert json.loads((dest / "p14" / "config.json").read_text()) == {"group": True}
+  for name, best in (("expert_a", 1), ("expert_b", 2)):
+    where = dest / "p14" / name
+    assert sorted(p.name for p in where.iterdir()) == sorted({"config.json", "eval", "latest.pt", "metrics.jsonl", "versions.json", f"model_{best}.pt"})
+    assert sorted(p.name for p in (where / "eval").iterdir()) == ["iter1.json", "iter2.json"]
+    kept = torch.load(where / f"model_{best}.pt", weights_only=False)
+    assert "optimizer_state_dict" not in kept and torch.equal(kept["actor_state_dict"]["w"], torch.full((2,), float(best)))
+    assert torch.load(where / "latest.pt", weights_only=False)["iter"] == 2
+  # Without keep_best and weights_only only latest.pt travels, whole.
+  study.collect(learners[:1], root, tmp_path / "whole", weights_only=False, keep_best=False)
+  whole = tmp_path / "whole" / "p14" / "expert_a"
+  assert not (whole / "model_1.pt").exists()
+  assert (whole / "latest.pt").read_bytes() == (learners[0] / "latest.pt").read_bytes()
 
 def test_study_names_the_checkpoint_a_fine_tune_started_from():
   # FinetuneCfg's fields beyond the preset's: the prior is how the run learns, the budgets only what it reports.

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,7 +28,7 @@ from myodex_warp.figures import save_figure
 from myodex_warp.files import atomic_write_text
 from myodex_warp.training import config as cfg_lib
 from myodex_warp.training.finetune import FinetuneCfg
-from myodex_warp.training.runner import METRICS, read_jsonl
+from myodex_warp.training.runner import METRICS, read_jsonl, write_weights
 
 # Fields that name the run or where it is written, not how it learns, the environment's copies of the top-level
 # device and seed (`config.resolved`), whose own flags are listed instead, and what a fine-tune's summary reports.
@@ -135,6 +136,44 @@ def load_run(path: str | Path) -> StudyRun:
   docs = [load_eval(p) for p in eval_paths]
   evals = sorted((d for d in docs if d["noise_mm"] == 0.0), key=lambda d: d["samples"])
   return StudyRun(path, json.loads(config_path.read_text()), versions, read_jsonl(path / METRICS), evals)
+
+
+# What a run directory's record is made of, besides its checkpoints and eval documents.
+_RECORD = ("metrics.jsonl", "config.json", "versions.json", "finetune.json")
+
+
+def collect(run_dirs: Sequence[str | Path], root: str | Path, dest: str | Path, weights_only: bool, keep_best: bool) -> None:
+  """Copies each run directory under `root` to the same place under `dest`: its record (config, versions,
+  metrics, a fine-tune's summary), its eval documents and its `latest.pt`, and with `keep_best` also its
+  best-scored checkpoint (`StudyRun.best_eval`), which a deterministic policy can lose again between two
+  checkpoints. `weights_only` writes the checkpoints without Adam's state (`runner.write_weights`), a third of
+  the size. A group's own config and versions (the directory above its learners') travel too. One process
+  collects them all, since each start of Python imports torch and Warp for seconds."""
+  root, dest = Path(root), Path(dest)
+  for run_dir in map(Path, run_dirs):
+    where = dest / run_dir.relative_to(root)
+    where.mkdir(parents=True, exist_ok=True)
+    for name in _RECORD:
+      if (run_dir / name).is_file():
+        shutil.copy2(run_dir / name, where / name)
+    if (run_dir / "eval").is_dir():
+      shutil.copytree(run_dir / "eval", where / "eval", dirs_exist_ok=True)
+    kept = [run_dir / "latest.pt"] if (run_dir / "latest.pt").is_file() else []
+    best = load_run(run_dir).best_eval if keep_best else None
+    if best is not None:
+      kept.append(Path(best["checkpoint"]))
+      print(f"{run_dir}: best {best['checkpoint']}")
+    for checkpoint in kept:
+      if weights_only:
+        write_weights(checkpoint, where / checkpoint.name)
+      else:
+        shutil.copy2(checkpoint, where / checkpoint.name)
+    group = run_dir.parent
+    if group != root:
+      for name in ("config.json", "versions.json"):
+        if (group / name).is_file():
+          (dest / group.relative_to(root)).mkdir(parents=True, exist_ok=True)
+          shutil.copy2(group / name, dest / group.relative_to(root) / name)
 
 
 def _lifted_cell(entry: dict) -> str:
