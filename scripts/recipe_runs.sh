@@ -14,10 +14,10 @@
 #        it ("hs:train/multitask.py --prior S.pt --env.tasks hammer-use1 stamp-stamp1", a multi-task run from
 #        a checkpoint). A run whose directory already holds latest.pt (a group: a learner's) resumes from it.
 # STOP_AT  training stops this many seconds after the script started (default 420), leaving time to evaluate
-#        (a group of 14 learners scored at two noise levels takes about 90 s);
+#        (a group of 14 learners scored at two noise levels takes about 90 s); a checkpoint is written every
+#        SAVE_INTERVAL iterations (default 5), so a stop loses at most that much.
 # END_AT   the evaluations stop this many seconds after the script started (default 560), so that what they
 #        scored is packed within a device call's 600 s; each checkpoint's documents are written as it is scored.
-#        a checkpoint is written every SAVE_INTERVAL iterations (default 5), so a stop loses at most that much.
 # EVAL_LAST  how many of the checkpoints this call wrote are scored, the last ones (default 6); the best of the
 #        run's scored checkpoints travels back beside latest.pt, unless KEEP_BEST=0 (a group of many learners,
 #        whose checkpoints would pass what a call brings back).

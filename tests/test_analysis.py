@@ -453,7 +453,6 @@ def test_study_keeps_the_best_evaluation_beside_the_latest(tmp_path):
   assert "| 0.200 | 10.0 | 0.10 | — | 0/1 | 0.500 at 4.0k |" in study.markdown([row], None)
 
 
-
 def test_collect_brings_a_groups_records_latest_and_best_checkpoints_as_weights(tmp_path):
   """`collect` (scripts/recipe_runs.sh): each learner of a group lands at its own path under the destination,
   with its records, eval documents, latest.pt and the checkpoint of its best evaluation, written without Adam's
@@ -489,6 +488,7 @@ def test_collect_brings_a_groups_records_latest_and_best_checkpoints_as_weights(
   whole = tmp_path / "whole" / "p14" / "expert_a"
   assert not (whole / "model_1.pt").exists()
   assert (whole / "latest.pt").read_bytes() == (learners[0] / "latest.pt").read_bytes()
+
 
 def test_study_names_the_checkpoint_a_fine_tune_started_from():
   # FinetuneCfg's fields beyond the preset's: the prior is how the run learns, the budgets only what it reports.

@@ -150,7 +150,8 @@ def collect(run_dirs: Sequence[str | Path], root: str | Path, dest: str | Path, 
   the size. A group's own config and versions (the directory above its learners') travel too. One process
   collects them all, since each start of Python imports torch and Warp for seconds."""
   root, dest = Path(root), Path(dest)
-  for run_dir in map(Path, run_dirs):
+  run_dirs = [Path(run_dir) for run_dir in run_dirs]
+  for run_dir in run_dirs:
     where = dest / run_dir.relative_to(root)
     where.mkdir(parents=True, exist_ok=True)
     for name in _RECORD:
@@ -168,12 +169,10 @@ def collect(run_dirs: Sequence[str | Path], root: str | Path, dest: str | Path, 
         write_weights(checkpoint, where / checkpoint.name)
       else:
         shutil.copy2(checkpoint, where / checkpoint.name)
-    group = run_dir.parent
-    if group != root:
-      for name in ("config.json", "versions.json"):
-        if (group / name).is_file():
-          (dest / group.relative_to(root)).mkdir(parents=True, exist_ok=True)
-          shutil.copy2(group / name, dest / group.relative_to(root) / name)
+  for group in {run_dir.parent for run_dir in run_dirs} - {root}:
+    for name in ("config.json", "versions.json"):
+      if (group / name).is_file():
+        shutil.copy2(group / name, dest / group.relative_to(root) / name)
 
 
 def _lifted_cell(entry: dict) -> str:
