@@ -77,10 +77,12 @@ done
 wait
 # `timeout 0` would not stop at all, so the evaluations get at least a second.
 eval_budget=$(( ${END_AT:-560} - SECONDS )); [ "$eval_budget" -ge 1 ] || eval_budget=1
+collected=()
 for r in "${runs[@]}"; do
   name=${r%%:*}
   tail -n 3 "$res/train_$name.log" | tee -a "$res/log.txt"
   mapfile -t dirs < <(run_dirs "$name" "${r#*:}")
+  collected+=("${dirs[@]}")
   for dir in "${dirs[@]}"; do
     label=$(label "$dir")
     # The last EVAL_LAST checkpoints this call wrote, scored in one environment; each keeps its documents under
@@ -95,12 +97,7 @@ for r in "${runs[@]}"; do
   done
 done
 wait
-collected=()
-for r in "${runs[@]}"; do
-  mapfile -t dirs < <(run_dirs "${r%%:*}" "${r#*:}")
-  for dir in "${dirs[@]}"; do grep -E "^\S.*samples|^  mean" "$res/eval_$(label "$dir").log" 2>/dev/null | tee -a "$res/log.txt"; done
-  collected+=("${dirs[@]}")
-done
+for dir in "${collected[@]}"; do grep -E "^\S.*samples|^  mean" "$res/eval_$(label "$dir").log" 2>/dev/null | tee -a "$res/log.txt"; done
 # Every run's record, eval documents, latest.pt and (KEEP_BEST) best checkpoint, in one process: a start of
 # Python per run directory costs seconds, minutes for a group of learners.
 python -c "import sys; from myodex_warp.analysis.study import collect; collect(sys.argv[5:], sys.argv[1], sys.argv[2], sys.argv[3] == '1', sys.argv[4] == '1')" \
