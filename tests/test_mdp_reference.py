@@ -324,7 +324,7 @@ def test_rotation_angle_is_myosuite_quat_diff2vel():
 
 def _metric_step(errors, angles, flips=(False, False, False), heights=(0.0, 0.0, 0.0)) -> SimpleNamespace:
   """A context of three worlds: position errors, object rotations of `angles` about z from an identity target, and
-  the object COM's `heights` against a lift-bonus height of 0.05 m."""
+  the object COM's `heights` against a `lifted` height of 0.05 m."""
   angles = torch.tensor(angles, dtype=torch.float64)
   quat = torch.stack((torch.cos(angles / 2), torch.zeros(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64), torch.sin(angles / 2)), -1)
   quat = torch.where(torch.tensor(flips)[:, None], -quat, quat)
@@ -333,7 +333,7 @@ def _metric_step(errors, angles, flips=(False, False, False), heights=(0.0, 0.0,
     obj_quat=quat.float(),
     target_quat=torch.tensor([[1.0, 0.0, 0.0, 0.0]] * 3),
     obj_pos=torch.tensor([[0.1, 0.2, z] for z in heights]),
-    lift_z=torch.full((3,), 0.05),
+    lifted_z=torch.full((3,), 0.05),
   )
 
 
@@ -404,6 +404,33 @@ def test_resting_object_is_above_its_target_as_in_myosuite(task, com_above_mm):
   init = np.asarray(scene.reference.object_init)[:3]
   np.testing.assert_allclose(data.xpos[scene.object_body] - init, [0.0, 0.0, 0.035], atol=1e-9)
   assert 1000 * (data.xipos[scene.object_body][2] - init[2]) == pytest.approx(com_above_mm, abs=0.05)
+
+
+def test_lifted_counts_from_the_pregrasp_while_the_bonus_counts_from_qpos0():
+  """MyoSuite's lift-bonus height is 2 cm above the object's COM at qpos0; waterbottle-shake1's pre-grasp holds the
+  bottle's COM above that, so a hand that does nothing earns the bonus at every step. The `lifted` metric counts
+  2 cm above the pre-grasp's COM, computed here by MuJoCo C's forward kinematics: the same episode is not lifted."""
+  scene = load_task("waterbottle-shake1")
+  data = mujoco.MjData(scene.model)
+  mujoco.mj_forward(scene.model, data)
+  qpos0_com = data.xipos[scene.object_body][2]
+  data.qpos[:] = scene.qpos_init
+  mujoco.mj_forward(scene.model, data)
+  pregrasp_com = data.xipos[scene.object_body][2]
+  assert 1000 * (pregrasp_com - qpos0_com) == pytest.approx(33.0, abs=0.5)
+  assert scene.lifted_z == pytest.approx(pregrasp_com + 0.02, abs=1e-9)
+  env = MyoDexEnv(EnvCfg(tasks=("waterbottle-shake1",), num_envs=2))
+  env.reset()
+  bonus = []
+  for _ in range(env.max_episode_length):
+    result = env.step(torch.zeros(2, env.num_actions))
+    bonus.append(result.terms["lift_bonus"].numpy())
+    if result.terminated.all():
+      break
+  # The hand, held by nothing on the default mount, leaves the bottle and ends the episode before its target moves.
+  assert result.terminated.all() and len(bonus) < 20
+  np.testing.assert_array_equal(np.stack(bonus), 1.0)
+  assert env.pop_metrics()["waterbottle-shake1"]["lifted"] == 0.0
 
 
 def test_fingertips_to_object_in_the_pregrasp_of_hammer_use1():

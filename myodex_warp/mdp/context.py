@@ -34,6 +34,7 @@ class TaskTable:
     qpos_ref: (T, F, nq) qpos of each reference frame (hand and object posed there), float64; None where the
       references hold no hand posture (TCDM).
     lift_z: (T,) lift-bonus height.
+    lifted_z: (T,) the height the `lifted` metric counts, 2 cm above the object's COM at the start state.
     vocab_index: (T,) each task's index in the one-hot vocabulary.
     episode_length: (T,) control steps of each task's episodes.
     success_frames: (T,) the frames an episode's success is the share of (`mdp/metrics.py`).
@@ -50,6 +51,7 @@ class TaskTable:
   qpos_init: torch.Tensor
   qpos_ref: torch.Tensor | None
   lift_z: torch.Tensor
+  lifted_z: torch.Tensor
   vocab_index: torch.Tensor
   episode_length: torch.Tensor
   success_frames: torch.Tensor
@@ -86,6 +88,7 @@ class TaskTable:
       qpos_init=torch.tensor(np.stack([s.qpos_init for s in scenes]), dtype=torch.float64, device=device),
       qpos_ref=padded(references, torch.float64) if all(r is not None for r in references) else None,
       lift_z=torch.tensor([s.lift_z for s in scenes], dtype=torch.float32, device=device),
+      lifted_z=torch.tensor([s.lifted_z for s in scenes], dtype=torch.float32, device=device),
       vocab_index=torch.tensor([vocabulary.index(s.name) for s in scenes], device=device),
       episode_length=torch.tensor(lengths, device=device),
       success_frames=torch.tensor(own_frames if hold_last else lengths, device=device),
@@ -124,6 +127,7 @@ class StepContext:
     pos_err: (nworld,) ‖obj_pos − target_pos‖; rot_err: (nworld,) MyoSuite's rotation distance (rad).
     hand_obj_dist: (nworld,) ‖obj_pos − wrist_pos‖.
     lift_z: (nworld,) the world's lift-bonus height.
+    lifted_z: (nworld,) the height the world's `lifted` metric counts.
     finite: (nworld,) bool, whether qpos, qvel and act are all finite.
     hand_points: (nworld, P, 3) COMs of the robot's `point_bodies` (P = 0 for a robot without).
   """
@@ -144,6 +148,7 @@ class StepContext:
   rot_err: torch.Tensor
   hand_obj_dist: torch.Tensor
   lift_z: torch.Tensor
+  lifted_z: torch.Tensor
   finite: torch.Tensor
   table: TaskTable
   hand_points: torch.Tensor
@@ -195,6 +200,7 @@ def step_context(
     rot_err=mdp_math.diff_angle(rot_diff),
     hand_obj_dist=torch.linalg.vector_norm(obj_pos - wrist_pos, dim=-1),
     lift_z=table.lift_z[task],
+    lifted_z=table.lifted_z[task],
     finite=torch.isfinite(state).all(-1),
     table=table,
     # Without point bodies an empty view, which costs no operation and holds nothing a later step overwrites.

@@ -6,9 +6,10 @@ For an episode of the full length L (75 control steps):
   error E        mean object position error (m) over the steps taken,
   orientation O  mean geodesic angle (rad) between object and target over the steps taken,
   solved         S >= 0.8,
-  lifted         whether the object's COM rose at least once to the lift-bonus height (`StepContext.lift_z`, 2 cm
-                 above its rest): a policy that lifts the object beside its target scores the S of one that
-                 holds it still, and this tells them apart.
+  lifted         whether the object's COM rose at least once 2 cm above where the start state puts it
+                 (`StepContext.lifted_z`): a policy that lifts the object beside its target scores the S of one
+                 that holds it still, and this tells them apart. The lift bonus's height is MyoSuite's, 2 cm above
+                 the COM at qpos0, which for some objects lies at or below their pre-grasp height.
 
 A terminated episode counts its missing steps as failures in S, so that losing the object early never scores
 better than holding it.
@@ -62,7 +63,7 @@ class EpisodeMetrics:
     self._err += w * torch.nan_to_num(ctx.pos_err)
     self._rot += w * torch.nan_to_num(mdp_math.geodesic_angle(ctx.obj_quat, ctx.target_quat))
     self._len += 1.0
-    torch.maximum(self._lifted, w * (ctx.obj_pos[:, 2] >= ctx.lift_z).float(), out=self._lifted)
+    torch.maximum(self._lifted, w * (ctx.obj_pos[:, 2] >= ctx.lifted_z).float(), out=self._lifted)
 
   def finish(self, done: torch.Tensor, task: torch.Tensor, nonfinite: torch.Tensor, counted: torch.Tensor | None = None) -> None:
     """Closes the episodes of `done` worlds into their task's totals and clears their sums; with `counted`

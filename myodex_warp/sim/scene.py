@@ -113,6 +113,11 @@ class TaskScene:
   lift_z: float
   """The lift-bonus height: the object's COM height plus LIFT_THRESHOLD, at qpos0 (MyoDM) or at the start state
   (TCDM)."""
+  lifted_z: float
+  """The height the `lifted` metric counts: the object's COM height at the start state plus LIFT_THRESHOLD. For
+  MyoDM it differs from `lift_z`, MyoSuite's, which is measured at qpos0: the pre-grasp puts waterbottle-shake1's
+  COM 1.3 cm above that bonus height, so its bonus is earned at rest, and mug-drink3's and alarmclock-see1's 1 mm below
+  the bonus height, so a nudge earns it."""
   reference_qpos: np.ndarray | None
   """(nframe, nq) qpos of each reference frame: the hand at its target, the object's joints at its target pose;
   None where the reference holds no hand posture (TCDM)."""
@@ -183,14 +188,16 @@ def _load_myodm(task: registry.TaskSpec, cache: str | os.PathLike | None, start:
   frames_qpos = reference_qpos(reference, model.qpos0)
   # robot_init is one of the frames exactly on every MyoDM task; the nearest is taken in case a reference is not.
   pregrasp_frame = int(np.argmin(np.abs(reference.robot - reference.robot_init).max(axis=1)))
+  qpos_init = pregrasp_qpos(reference, model.qpos0)
   return TaskScene(
     task=task,
     model=model,
     reference=reference,
-    qpos_init=pregrasp_qpos(reference, model.qpos0),
+    qpos_init=qpos_init,
     object_body=object_body,
     wrist_body=model.body(get_robot(task.robot).palm_body).id,
     lift_z=lift_z,
+    lifted_z=float(inertial_poses(model, object_body, qpos_init[None])[0, 2]) + LIFT_THRESHOLD,
     reference_qpos=frames_qpos,
     reachable_pose=inertial_poses(model, object_body, frames_qpos),
     mount=mount,
@@ -224,6 +231,7 @@ def _load_adroit(task: registry.TaskSpec, cache: str | os.PathLike | None, start
     object_body=object_body,
     wrist_body=model.body(robot.palm_body).id,
     lift_z=float(start_pose[2]) + LIFT_THRESHOLD,
+    lifted_z=float(start_pose[2]) + LIFT_THRESHOLD,
     reference_qpos=None,
     reachable_pose=None,
     robot=robot,
