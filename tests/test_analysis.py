@@ -438,6 +438,17 @@ def test_study_rows_name_the_flags_over_the_preset_and_the_latest_evaluation(tmp
   assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_study_names_a_learner_with_its_group(tmp_path):
+  config = dataclasses.asdict(gpu_preset(("cup-drink1",)))
+  plain = _study_run(tmp_path, "runs/cup", config, {})
+  learners = [_study_run(tmp_path, f"{group}/finetune_cup-drink1", config, {}) for group in ("wide", "narrow")]
+  for group in ("wide", "narrow"):
+    (tmp_path / group / "config.json").write_text(json.dumps(config))
+  out = tmp_path / "study"
+  assert cli.main(["study", "--runs", str(plain), *map(str, learners), "--out", str(out)]) == 0
+  assert [r["run"] for r in json.loads(out.with_suffix(".json").read_text())] == ["cup", "wide/finetune_cup-drink1", "narrow/finetune_cup-drink1"]
+
+
 def test_study_keeps_the_best_evaluation_beside_the_latest(tmp_path):
   # S 0.3, 0.5, 0.5, 0.5, 0.2 at E 30, 30, 20, 20, 10 mm: the highest S, of it the lowest E, of those the later.
   docs = {}

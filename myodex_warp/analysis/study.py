@@ -95,7 +95,9 @@ class StudyRun:
 
   @property
   def name(self) -> str:
-    return self.path.name
+    """The directory's name; a learner of a group (`train/learners.py`, whose directory holds the group's
+    config.json) is named with its group, `GROUP/LEARNER`, since two groups hold learners of the same name."""
+    return f"{self.path.parent.name}/{self.path.name}" if (self.path.parent / "config.json").is_file() else self.path.name
 
   @property
   def hardware(self) -> str:
