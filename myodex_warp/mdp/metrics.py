@@ -6,7 +6,8 @@ For an episode of the full length L (75 control steps):
   error E        mean object position error (m) over the steps taken,
   orientation O  mean geodesic angle (rad) between object and target over the steps taken,
   solved         S >= 0.8,
-  lifted         whether the object's COM rose at least once 2 cm above where the start state puts it
+  lifted         whether the object's COM rose at least once 2 cm above where the task's start state (the
+                 pre-grasp) puts it, also in an episode that starts at another reference frame
                  (`StepContext.lifted_z`): a policy that lifts the object beside its target scores the S of one
                  that holds it still, and this tells them apart. The lift bonus's height is MyoSuite's, 2 cm above
                  the COM at qpos0, which for some objects lies at or below their pre-grasp height.
