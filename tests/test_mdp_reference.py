@@ -427,7 +427,8 @@ def test_lifted_counts_from_the_pregrasp_while_the_bonus_counts_from_qpos0():
     bonus.append(result.terms["lift_bonus"].numpy())
     if result.terminated.all():
       break
-  # The hand, held by nothing on the default mount, leaves the bottle and ends the episode before its target moves.
+  # The default mount does not hold the hand up: it falls 25 cm from the bottle, MyoSuite's hand termination, at
+  # step 11, before the target moves.
   assert result.terminated.all() and len(bonus) < 20
   np.testing.assert_array_equal(np.stack(bonus), 1.0)
   assert env.pop_metrics()["waterbottle-shake1"]["lifted"] == 0.0
