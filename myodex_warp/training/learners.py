@@ -376,9 +376,10 @@ def train_learners(cfg: LearnersCfg) -> GroupResult:
         atomic_save(data, run_dir / f"model_{progress.iteration}.pt")
         atomic_save(data, run_dir / LATEST)
     success = [row["success"] for row in metrics.values()]
+    # An iteration in which no learner's episode ended has no success to average.
+    mean_success = f"{sum(success) / len(success):.3f} (mean over {len(success)} learners)" if success else "- (no episode ended)"
     print(
-      f"it {progress.iteration}/{total}  {k} learners  {k * per_learner / dt:.0f} samples/s  "
-      f"success {sum(success) / len(success) if success else float('nan'):.3f} (mean over {len(success)} learners)  "
+      f"it {progress.iteration}/{total}  {k} learners  {k * per_learner / dt:.0f} samples/s  success {mean_success}  "
       f"t {progress.wall_time:.0f}s" + ("  physics buffers overflowed" if overflow.overflowed else ""),
       flush=True,
     )
