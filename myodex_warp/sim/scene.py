@@ -215,8 +215,9 @@ def _load_adroit(task: registry.TaskSpec, cache: str | os.PathLike | None, start
     raise MyoDexError(f"{task.name}: the start state {start!r} has {qpos.shape[0]} positions and {qvel.shape[0]} velocities; the scene has nq {model.nq}, nv {model.nv}")
   robot = get_robot(task.robot)
   object_body = model.body(adroit.target_body(task.object)).id
-  # TCDM reads the lift height after its reset, which leaves the kinematics of the start state.
-  start_pose = inertial_poses(model, object_body, qpos[None])[0]
+  # TCDM reads the lift height after its reset, which leaves the kinematics of the start state: the bonus and the
+  # `lifted` metric count from the same height.
+  lift_z = float(inertial_poses(model, object_body, qpos[None])[0, 2]) + LIFT_THRESHOLD
   targets = trajectory.object.copy()
   rotation = np.empty((len(targets), 4))
   for k, quat in enumerate(targets[:, 3:]):
@@ -230,8 +231,8 @@ def _load_adroit(task: registry.TaskSpec, cache: str | os.PathLike | None, start
     qvel_init=qvel,
     object_body=object_body,
     wrist_body=model.body(robot.palm_body).id,
-    lift_z=float(start_pose[2]) + LIFT_THRESHOLD,
-    lifted_z=float(start_pose[2]) + LIFT_THRESHOLD,
+    lift_z=lift_z,
+    lifted_z=lift_z,
     reference_qpos=None,
     reachable_pose=None,
     robot=robot,
